@@ -1,0 +1,32 @@
+# narrowpass: `make demo` and `make test` set everything up on a fresh machine.
+PY      ?= python3
+VENV    ?= .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+
+.PHONY: setup demo test bench lint clean
+
+# torch is pinned and installed first: an unpinned torch pulls a multi-GB CUDA build.
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -U pip
+	$(BIN)/pip install -q torch==2.13.0 -e '.[dev]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: $(STAMP)
+	HF_HUB_OFFLINE=1 $(BIN)/narrowpass demo out=demo_out
+
+test: $(STAMP)
+	HF_HUB_OFFLINE=1 $(BIN)/python -m pytest
+
+bench: $(STAMP)
+	$(BIN)/python bench/verify_bench.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check geomjax trainer rollout_workers tests bench
+
+clean:
+	rm -rf $(VENV) demo_out .pytest_cache .hypothesis

@@ -1,0 +1,184 @@
+"""Host-side verifier: scenes + trajectories in, DESIGN.md verdicts out, in batches.
+
+The kernels work on padded device batches; this module is the seam to Python objects and
+files: it packs cases, calls :func:`geomjax.kernels.verify`, and turns codes back into
+the verdict JSON that ``narrowpass verify`` writes. Files are streamed batch by batch, so
+memory stays bounded whatever the input size.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from geomjax.batch import SceneArrays, pack_batch
+from geomjax.kernels import VIOLATIONS, KernelConfig, verify
+from geomjax.scene import Scene, SceneError, iter_jsonl, parse_scene
+
+
+@dataclass(frozen=True)
+class Case:
+    """One trajectory to verify against its scene."""
+
+    scene: Scene
+    states: np.ndarray  # (T, 3)
+
+
+def kernel_config(verifier: Mapping, reward: Mapping) -> KernelConfig:
+    """KernelConfig from the Hydra ``verifier`` and ``reward`` groups."""
+    return KernelConfig(
+        collision=str(verifier.get("collision", "exact")),
+        substeps=int(verifier.get("substeps", 8)),
+        cost_substeps=bool(verifier.get("cost_substeps", True)),
+        w_b=float(reward.get("w_b", 1.0)),
+        w_o=float(reward.get("w_o", 1.0)),
+        w_s=float(reward.get("w_s", 1.0)),
+        alpha=float(reward.get("alpha", 1.0)),
+    )
+
+
+class Verifier:
+    """Verifies batches of cases; caches each scene's arrays (G answers share a scene)."""
+
+    def __init__(self, cfg: KernelConfig = KernelConfig(), dtype: str = "float32"):
+        if dtype not in ("float32", "float64"):
+            raise ValueError(f"verifier.dtype must be float32 or float64, got {dtype!r}")
+        if dtype == "float64":
+            import jax
+
+            jax.config.update("jax_enable_x64", True)
+        self.cfg = cfg
+        self.dtype = np.float32 if dtype == "float32" else np.float64
+        self._arrays: dict[str, SceneArrays] = {}
+
+    def scene_arrays(self, scene: Scene) -> SceneArrays:
+        key = scene.to_json()
+        arrays = self._arrays.get(key)
+        if arrays is None:
+            if len(self._arrays) > 4096:
+                self._arrays.clear()
+            arrays = self._arrays[key] = SceneArrays.from_scene(scene)
+        return arrays
+
+    def verify(self, cases: Sequence[Case]) -> list[dict]:
+        """Verdicts, in order: feasible, violation, first_fail_state, cost, reward."""
+        if not cases:
+            return []
+        batch = pack_batch([self.scene_arrays(c.scene) for c in cases],
+                           [c.states for c in cases], dtype=self.dtype)
+        result = verify(batch, self.cfg)
+        first = np.asarray(result.first_fail_state)
+        code = np.asarray(result.code)
+        cost = np.asarray(result.cost, dtype=np.float64)
+        rew = np.asarray(result.reward, dtype=np.float64)
+        return [
+            {
+                "feasible": bool(code[i] == 0),
+                "violation": VIOLATIONS[int(code[i])],
+                "first_fail_state": int(first[i]) if code[i] else None,
+                "cost": float(cost[i]),
+                "reward": float(rew[i]),
+            }
+            for i in range(len(cases))
+        ]
+
+
+def parse_states(value: object, where: str, field: str = "states") -> np.ndarray:
+    """A (T, 3) float array from JSON, or SceneError naming the row at fault."""
+    if not isinstance(value, list) or not value:
+        raise SceneError(f"{where}: field '{field}' must be a non-empty list of [x, y, phi]")
+    for k, row in enumerate(value):
+        if (not isinstance(row, list) or len(row) != 3
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in row)):
+            raise SceneError(f"{where}: field '{field}[{k}]' must be [x, y, phi] numbers, got {row!r}")
+        if not all(math.isfinite(v) for v in row):
+            raise SceneError(f"{where}: field '{field}[{k}]' holds a non-finite number: {row!r}")
+    return np.asarray(value, dtype=np.float64)
+
+
+def iter_cases(path: str | Path) -> Iterator[tuple[int, dict, Case]]:
+    """(line, raw record, case) per input line of a verify JSONL file; errors name the line."""
+    for lineno, record in iter_jsonl(path):
+        where = f"{path}:{lineno}"
+        if not isinstance(record, dict):
+            raise SceneError(f"{where}: each line must be a JSON object")
+        if "scene" not in record:
+            raise SceneError(f"{where}: missing field 'scene'")
+        scene = parse_scene(record["scene"], where, prefix="scene.")
+        if "states" in record:
+            states = parse_states(record["states"], where)
+        elif "waypoints" in record:
+            raise SceneError(
+                f"{where}: 'waypoints' inputs need the densifier, which is not built yet; "
+                "give dense 'states' instead")
+        else:
+            raise SceneError(f"{where}: give either 'states' or 'waypoints'")
+        yield lineno, record, Case(scene, states)
+
+
+def verify_file(input_path: str | Path, output_path: str | Path, verifier: Verifier,
+                batch_size: int = 256, progress: bool = True) -> int:
+    """Stream ``input_path`` to verdicts in ``output_path``; returns the number written.
+
+    On a bad line the verdicts of every earlier line are written and flushed first, so a
+    failure loses nothing already done; then the SceneError propagates.
+    """
+    output_path = Path(output_path)
+    output_path.parent.mkdir(parents=True, exist_ok=True)
+    written = 0
+    pending: list[tuple[dict, Case]] = []
+    bar = _progress(progress)
+    with output_path.open("w") as out:
+
+        def flush() -> None:
+            nonlocal written
+            verdicts = verifier.verify([c for _, c in pending])
+            for (_, case), verdict in zip(pending, verdicts, strict=True):
+                out.write(json.dumps({"id": case.scene.id, **verdict}) + "\n")
+            out.flush()
+            written += len(pending)
+            bar.update(len(pending))
+            pending.clear()
+
+        try:
+            for _, record, case in iter_cases(input_path):
+                pending.append((record, case))
+                if len(pending) >= batch_size:
+                    flush()
+        finally:
+            if pending:
+                flush()
+            bar.close()
+    return written
+
+
+def _progress(enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(desc="verify", unit="traj", disable=not enabled)
+
+
+def straight_line(scene: Scene, fraction: float = 0.95) -> np.ndarray:
+    """Dense start -> goal states on the straight line, each step within the C4 limits.
+
+    The lower-bound baseline and a handy demo input: it passes through walls, so it
+    shows the verifier at work.
+    """
+    start, goal = np.asarray(scene.start), np.asarray(scene.goal)
+    dphi = (goal[2] - start[2] + math.pi) % (2 * math.pi) - math.pi
+    dist = float(np.hypot(*(goal[:2] - start[:2])))
+    steps = max(1, math.ceil(max(dist / (fraction * scene.limits.max_step_lin),
+                                 abs(dphi) / (fraction * scene.limits.max_step_ang))))
+    eta = np.linspace(0.0, 1.0, steps + 1)[:, None]
+    states = start + eta * np.array([goal[0] - start[0], goal[1] - start[1], dphi])
+    states[-1] = goal
+    return states
+
+
+def cases_from(scenes: Iterable[Scene], trajectories: Iterable[np.ndarray]) -> list[Case]:
+    return [Case(s, np.asarray(t, dtype=np.float64)) for s, t in zip(scenes, trajectories, strict=True)]
