@@ -153,9 +153,6 @@ def polygon_problem(verts: np.ndarray) -> str | None:
     """Why ``verts`` is not a simple polygon with area, or None if it is."""
     n = len(verts)
     x, y = verts[:, 0], verts[:, 1]
-    area = 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
-    if abs(area) <= 1e-12:
-        return "polygon has zero area"
     for i in range(n):
         if np.allclose(verts[i], verts[(i + 1) % n]):
             return f"polygon has a repeated vertex at index {i}"
@@ -167,6 +164,9 @@ def polygon_problem(verts: np.ndarray) -> str | None:
             c, d = verts[j], verts[(j + 1) % n]
             if _segments_intersect(a, b, c, d):
                 return f"polygon is self-intersecting (edges {i} and {j} cross)"
+    area = 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+    if abs(area) <= 1e-12:
+        return "polygon has zero area"
     return None
 
 
