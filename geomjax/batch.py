@@ -37,6 +37,19 @@ def bucket_size(n: int, minimum: int = 1) -> int:
     return 1 << (n - 1).bit_length()
 
 
+# Batch-axis buckets. Bigger batches are padded to a multiple of the last bucket and the
+# kernels run them chunk by chunk, so the batch axis takes at most three shapes.
+BATCH_BUCKETS = (8, 64, 512)
+
+
+def bucket_batch(n: int) -> int:
+    """Smallest batch bucket holding ``n`` rows, or the next multiple of the largest."""
+    for size in BATCH_BUCKETS:
+        if n <= size:
+            return size
+    return -(-n // BATCH_BUCKETS[-1]) * BATCH_BUCKETS[-1]
+
+
 def bucket_pow2(n: int, minimum: int = 1) -> int:
     """Round ``n`` up to a power of two (used for the batch and trajectory axes)."""
     n = max(int(n), int(minimum), 1)
@@ -127,7 +140,7 @@ def pack_batch(
     real_t = max(t.shape[0] for t in trajs)
     real_n = max(s.verts.shape[0] for s in scenes)
     real_m = max(s.obstacles.shape[0] for s in scenes)
-    b = _pad_size(pad_batch, real_b, bucket_pow2, "pad_batch")
+    b = _pad_size(pad_batch, real_b, bucket_batch, "pad_batch")
     t = _pad_size(pad_states, real_t, lambda n: bucket_pow2(n, 16), "pad_states")
     n = _pad_size(pad_verts, real_n, lambda k: bucket_size(k, 4), "pad_verts")
     m = _pad_size(pad_obstacles, real_m, bucket_size, "pad_obstacles")

@@ -25,7 +25,7 @@ from typing import Literal
 import jax
 import jax.numpy as jnp
 
-from geomjax.batch import VerifyBatch, bucket_pow2
+from geomjax.batch import BATCH_BUCKETS, VerifyBatch, bucket_pow2
 
 CollisionMode = Literal["exact", "vertex"]
 
@@ -332,7 +332,10 @@ def _scatter_pairs(flags, pose_cost, where, hits, costs, *, w_o: float):
     cost = costs[0]
     for extra in costs[1:]:
         cost = cost + extra
-    flags = flags.at[b_out, :, h].max(2 * hit.T.astype(jnp.int8), mode="drop")
+    # Scatter into a fresh array and OR afterwards: a scatter-max onto ``flags`` itself
+    # would turn "outside the workspace" (1) plus "hit" (2) into 2 and lose the C1 bit.
+    exact_hit = jnp.zeros_like(flags).at[b_out, :, h].max(hit.T.astype(jnp.int8), mode="drop")
+    flags = flags | (2 * exact_hit)
     pose_cost = pose_cost.at[b_out, :, h].add(w_o * cost.T, mode="drop")
     return flags, pose_cost
 
@@ -418,14 +421,28 @@ def _lanes(batch: VerifyBatch):
 _CAPACITY: dict[tuple, int] = {}
 
 
+def _chunked(batch: VerifyBatch, cfg: KernelConfig, corners: int):
+    """Run :func:`_run` over batch-axis chunks of the largest bucket, then concatenate.
+
+    A batch of any multiple of the bucket reuses the one compiled shape.
+    """
+    size = BATCH_BUCKETS[-1]
+    n = batch.states.shape[0]
+    if n <= size or n % size:
+        return _run(batch, cfg, corners)
+    parts = [_run(jax.tree.map(lambda a, i=i: a[i:i + size], batch), cfg, corners)
+             for i in range(0, n, size)]
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=0), *parts)
+
+
 def verify(batch: VerifyBatch, cfg: KernelConfig = KernelConfig()) -> VerifyResult:
-    """First failure, cost and reward of every trajectory (B,), fused in one pass."""
-    return _run(batch, cfg, corners=4)[1]
+    """First failure, cost and reward of every trajectory (B,)."""
+    return _chunked(batch, cfg, corners=4)[1]
 
 
 def first_failure(batch: VerifyBatch, cfg: KernelConfig = KernelConfig()):
     """(first failing dense index or -1, violation code) per trajectory, no cost work."""
-    result = _run(batch, cfg, corners=1)[1]
+    result = _chunked(batch, cfg, corners=1)[1]
     return result.first_fail_state, result.code
 
 
@@ -434,7 +451,7 @@ def state_checks(batch: VerifyBatch, cfg: KernelConfig = KernelConfig()) -> dict
 
     c3 and c4 of state h describe the step (h-1, h); both are False at h = 0 and on padding.
     """
-    c1, c2, c3, c4 = _run(batch, cfg, corners=1)[0]
+    c1, c2, c3, c4 = _chunked(batch, cfg, corners=1)[0]
     return {"c1": c1, "c2": c2, "c3": c3, "c4": c4}
 
 

@@ -45,14 +45,14 @@ def kernel_config(verifier: Mapping, reward: Mapping) -> KernelConfig:
 class Verifier:
     """Verifies batches of cases; caches each scene's arrays (G answers share a scene)."""
 
-    def __init__(self, cfg: KernelConfig = KernelConfig(), dtype: str = "float32"):
+    def __init__(self, cfg: KernelConfig | None = None, dtype: str = "float32"):
         if dtype not in ("float32", "float64"):
             raise ValueError(f"verifier.dtype must be float32 or float64, got {dtype!r}")
         if dtype == "float64":
             import jax
 
             jax.config.update("jax_enable_x64", True)
-        self.cfg = cfg
+        self.cfg = cfg or KernelConfig()
         self.dtype = np.float32 if dtype == "float32" else np.float64
         self._arrays: dict[str, SceneArrays] = {}
 
