@@ -41,6 +41,7 @@ are reusable.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import importlib.util
 import json
 import math
@@ -320,6 +321,13 @@ def _machine_info() -> dict:
         "jax_compilation_cache_dir": jax.config.jax_compilation_cache_dir,
         "XLA_FLAGS": os.environ.get("XLA_FLAGS"),
         "loadavg_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        # The code under test is edited concurrently: identify the version that ran.
+        "source_sha256": {
+            str(f.relative_to(ROOT)): hashlib.sha256(f.read_bytes()).hexdigest()[:16]
+            for f in (ROOT / "geomjax" / "kernels.py", ROOT / "geomjax" / "batch.py",
+                      ROOT / "bench" / "numpy_verify.py", ROOT / "tests" / "reference.py")
+            if f.exists()
+        },
     }
 
 

@@ -505,7 +505,7 @@ def _stable_cases(count: int) -> list[Case]:
             Case(case.scene, case.states + rng.normal(0.0, 1e-4, case.states.shape), kind)
             for _ in range(BASE["pad_batch"] - 1)]
         out = kernels_f64(variants, cfg, checks=False)
-        if len(set(zip(out["first_fail_state"].tolist(), out["code"].tolist()))) == 1:
+        if len(set(zip(out["first_fail_state"].tolist(), out["code"].tolist(), strict=True))) == 1:
             picked.append(case)
     assert len(picked) == count
     return picked
