@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -179,6 +179,3 @@ def straight_line(scene: Scene, fraction: float = 0.95) -> np.ndarray:
     states[-1] = goal
     return states
 
-
-def cases_from(scenes: Iterable[Scene], trajectories: Iterable[np.ndarray]) -> list[Case]:
-    return [Case(s, np.asarray(t, dtype=np.float64)) for s, t in zip(scenes, trajectories, strict=True)]
