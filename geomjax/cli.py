@@ -15,7 +15,15 @@ from pathlib import Path
 CONF_DIR = Path(os.environ.get("NARROWPASS_CONF", Path(__file__).resolve().parents[1] / "conf"))
 
 
-class UsageError(Exception):
+class UserError(Exception):
+    """Base of every error that is the user's mistake: printed as one line, exit 2.
+
+    Modules raise a subclass (or :class:`UsageError`) for bad files, fields and
+    overrides; anything else is a bug and keeps its traceback.
+    """
+
+
+class UsageError(UserError):
     """A mistake in how the command was called."""
 
 
@@ -81,23 +89,6 @@ def cmd_verify(overrides: Sequence[str]) -> None:
     print(f"wrote {count} verdicts to {cfg.output}")
 
 
-def cmd_plot(overrides: Sequence[str]) -> None:
-    """Draw scenes: scenes=FILE.jsonl out=FIG.png [n=6 columns=3]."""
-    from geomjax.plot import save_scene_grid
-    from geomjax.scene import iter_scenes
-
-    cfg = compose("plot_cmd", overrides)
-    scenes = []
-    for scene in iter_scenes(cfg.scenes):
-        if len(scenes) >= int(cfg.n):
-            break
-        scenes.append(scene)
-    if not scenes:
-        raise UsageError(f"scenes={cfg.scenes}: the file holds no scenes")
-    path = save_scene_grid(scenes, cfg.out, columns=int(cfg.columns))
-    print(f"wrote {path}")
-
-
 def cmd_demo(overrides: Sequence[str]) -> None:
     """Run the reduced-scale demo: scenes, straight-line verification, a figure."""
     from geomjax.demo import run_demo
@@ -107,18 +98,41 @@ def cmd_demo(overrides: Sequence[str]) -> None:
     run_demo(cfg, ranges)
 
 
-COMMANDS: dict[str, Callable[[Sequence[str]], None]] = {
-    "scenes": cmd_scenes,
-    "verify": cmd_verify,
-    "plot": cmd_plot,
-    "demo": cmd_demo,
+# name -> (where the function lives, one-line summary). Commands load lazily so that
+# `narrowpass --help` and the light commands never import torch or Ray. A module named
+# here that does not exist yet makes its command report "not available", nothing else.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "scenes": ("geomjax.cli:cmd_scenes", "generate a scene set: split=id|ood n= seed= out="),
+    "verify": ("geomjax.cli:cmd_verify", "verify trajectories: input=cases.jsonl output=verdicts.jsonl"),
+    "densify": ("geomjax.densify_cmd:cmd_densify", "densify waypoints: input=cases.jsonl output=dense.jsonl"),
+    "demos": ("geomjax.demos:cmd_demos", "expert demonstrations and evaluation sets: out=DIR"),
+    "plot": ("geomjax.plot_cmd:cmd_plot", "draw scenes and plans: scenes=FILE.jsonl out=FIG.png"),
+    "record": ("geomjax.record:cmd_record", "record waypoints with the keyboard GUI: scenes=FILE.jsonl"),
+    "eval": ("trainer.evaluate_cmd:cmd_eval", "evaluate a policy: policy=... scenes=FILE.jsonl out=DIR"),
+    "sft": ("trainer.sft_cmd:cmd_sft", "failure-driven LoRA SFT"),
+    "grpo": ("trainer.grpo_cmd:cmd_grpo", "GRPO on the SFT LoRA adapters"),
+    "demo": ("geomjax.cli:cmd_demo", "the main job at reduced scale on the CPU"),
 }
+
+
+def resolve(name: str) -> Callable[[Sequence[str]], None]:
+    """Import a command's function; UsageError if its module is not part of this build."""
+    import importlib
+
+    module_name, func_name = COMMANDS[name][0].split(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as err:
+        if err.name == module_name:
+            raise UsageError(f"command {name!r} is not available in this version") from None
+        raise
+    return getattr(module, func_name)
 
 
 def usage() -> str:
     lines = ["usage: narrowpass <command> [key=value ...]", "", "commands:"]
-    for name, fn in COMMANDS.items():
-        lines.append(f"  {name:8s} {(fn.__doc__ or '').splitlines()[0]}")
+    for name, (_, summary) in COMMANDS.items():
+        lines.append(f"  {name:8s} {summary}")
     return "\n".join(lines)
 
 
@@ -136,8 +150,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     try:
-        COMMANDS[name](overrides)
-    except (UsageError, SceneError, GeneratorConfigError) as err:
+        resolve(name)(overrides)
+    except (UserError, SceneError, GeneratorConfigError) as err:
         print(f"narrowpass {name}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
