@@ -128,10 +128,13 @@ class _ChunkScene:
 
 
 def _pose_terms(x, y, c, s, sc: _ChunkScene, sp: _Scratch, *, exact: bool,
-                want_flags: bool, want_cost: bool, prune: bool):
+                want_flags: bool, want_cost: bool, prune: bool, boundary: bool = True,
+                want_box: bool = False):
     """Flags (C1 fail, C2 fail) and costs (C_b, C_o) of every pose; all arrays (bc, P).
 
-    Returns (out, hit, cost_b, cost_o); entries not asked for are None.
+    Returns (out, hit, cost_b, cost_o), plus the polygon's world AABB per pose
+    (xmin, xmax, ymin, ymax) when ``want_box``; entries not asked for are None.
+    ``boundary=False`` skips the workspace test (the pair pass needs only obstacles).
     """
     bc, P = x.shape
     nv, nm = sc.nv, sc.nm
@@ -160,8 +163,8 @@ def _pose_terms(x, y, c, s, sc: _ChunkScene, sp: _Scratch, *, exact: bool,
         if want_cost:
             wmax = F("wmax")
             wmax.fill(0)
-        else:
-            xmin, xmax, ymin, ymax = F("xmin"), F("xmax"), F("ymin"), F("ymax")
+    if want_box or (want_flags and not want_cost):
+        xmin, xmax, ymin, ymax = F("xmin"), F("xmax"), F("ymin"), F("ymax")
 
     # Ring of vertex buffers: vertex 0 is kept for the closing edge.
     ring = [(F("px0"), F("py0")), (F("pxa"), F("pya")), (F("pxb"), F("pyb"))]
@@ -180,7 +183,9 @@ def _pose_terms(x, y, c, s, sc: _ChunkScene, sp: _Scratch, *, exact: bool,
         qx, qy = ring[nxt]
 
         # --- workspace (C1, C_b) of vertex n
-        if want_cost:
+        if not boundary:
+            pass
+        elif want_cost:
             np.subtract(x0, px, out=t1)
             np.maximum(t1, _ZERO, out=t1)
             np.subtract(px, x1, out=t2)
@@ -198,7 +203,7 @@ def _pose_terms(x, y, c, s, sc: _ChunkScene, sp: _Scratch, *, exact: bool,
             if sc.vm[n] is not None:
                 t1 *= sc.vm[n]
             cb += t1
-        elif want_flags:
+        if want_box or (boundary and want_flags and not want_cost):
             if n == 0:
                 np.copyto(xmin, px)
                 np.copyto(xmax, px)
@@ -361,16 +366,150 @@ def _pose_terms(x, y, c, s, sc: _ChunkScene, sp: _Scratch, *, exact: bool,
 
     out = hit = None
     if want_flags:
-        if want_cost:
+        if not boundary:
+            out = None
+        elif want_cost:
             out = wmax > 0
         else:
             out = (xmin < x0) | (xmax > x1) | (ymin < y0) | (ymax > y1)
         hit = hmax >= 0
         if corner_hit is not None:
             hit |= corner_hit
+    box = (xmin, xmax, ymin, ymax) if want_box else None
     if want_cost:
-        return out, hit, cb, co
-    return out, hit, None, None
+        return out, hit, cb, co, box
+    return out, hit, None, None, box
+
+
+def _broad_phase_chunk(x, y, phi, prev, dphi, vs, vcount, ob, live, ws, valid, is_step, *,
+                       exact: bool, S: int, cost_substeps: bool):
+    """The JAX kernels' algorithm in NumPy (see ``geomjax/kernels.py``, ``_lane_terms``).
+
+    A box per grid column from the two end states only (their vertex boxes, united and
+    grown by the rotation sagitta r * dphi^2 / 8 plus a rounding margin); then C1 / C_b
+    on the columns whose box leaves the workspace and the obstacle tests on the
+    (column, obstacle) pairs whose box meets the closed rectangle, each on gathered
+    substep poses; results go straight to per-state flags and per-trajectory sums.
+    Inputs are the chunk's (bc, T) state arrays. Returns (c1, c2, c3, sum_b, sum_o).
+    """
+    bc, T = x.shape
+    cols = S + 1
+    c, s = np.cos(phi), np.sin(phi)
+    state_sc = _ChunkScene(vs, vcount, np.zeros((bc, 0, 4), _F32), np.zeros(bc, int), ws,
+                           exact=False)
+    *_, box = _pose_terms(x, y, c, s, state_sc, _Scratch(bc, T), exact=False,
+                          want_flags=False, want_cost=False, prune=False, boundary=False,
+                          want_box=True)
+    xmin, xmax, ymin, ymax = (b.copy() for b in box)
+    if S > 0:
+        radius = np.sqrt((vs.astype(np.float64) ** 2).sum(axis=2).max(axis=1)).astype(_F32)
+        margin = (radius[:, None] * dphi * dphi * _F32(0.125)
+                  + _F32(64 * np.finfo(_F32).eps) * (1 + radius[:, None]
+                                                     + np.maximum(np.abs(x), np.abs(y))))
+        for arr, grow in ((xmin, -1), (xmax, 1), (ymin, -1), (ymax, 1)):
+            before = np.concatenate([arr[:, :1], arr[:, :-1]], axis=1)
+            (np.minimum if grow < 0 else np.maximum)(arr, before, out=arr)
+            arr += grow * margin
+    eta = np.concatenate([[1.0], np.arange(1, S + 1) / (S + 1)]).astype(_F32)[None, :]
+    d = (x - prev[:, :, 0], y - prev[:, :, 1], dphi)
+    cur = (x, y, phi)
+
+    def poses(rows, hs):
+        """(K, S+1) poses of the gathered columns: the state, then its substeps."""
+        out = []
+        for k in range(3):
+            g = prev[rows, hs, k][:, None] + eta * d[k][rows, hs][:, None]
+            g[:, 0] = cur[k][rows, hs]  # the state itself, exactly
+            out.append(g)
+        return out[0], out[1], np.cos(out[2]), np.sin(out[2])
+
+    def fold(rows, hs, hit, cost):
+        """Per-entry hit at the state, hit on a substep, cost (weights as the kernels)."""
+        sub = hs >= 1
+        w_sub = sub & bool(cost_substeps)
+        total = cost[:, 0].astype(np.float64) + np.where(
+            w_sub, cost[:, 1:].sum(axis=1, dtype=np.float64), 0.0)
+        return hit[:, 0], hit[:, 1:].any(axis=1) & sub, total
+
+    c1 = np.zeros((bc, T), bool)
+    c2 = np.zeros((bc, T), bool)
+    c3 = np.zeros((bc, T), bool)
+    sum_b = np.zeros(bc, np.float64)
+    sum_o = np.zeros(bc, np.float64)
+    x0, x1, y0, y1 = (ws[:, j:j + 1] for j in range(4))
+    leaves = ((xmin < x0) | (xmax > x1) | (ymin < y0) | (ymax > y1)) & valid
+    lb, lh = np.nonzero(leaves)
+    if lb.size:
+        K = lb.size
+        sc = _ChunkScene(vs[lb], vcount[lb], np.zeros((K, 0, 4), _F32), np.zeros(K, int),
+                         ws[lb], exact=False)
+        lout, _, lcb, _, _ = _pose_terms(*poses(lb, lh), sc, _Scratch(K, cols), exact=False,
+                                         want_flags=True, want_cost=True, prune=False)
+        at, sub, total = fold(lb, lh, lout, lcb)
+        c1[lb[at], lh[at]] = True
+        c3[lb[sub], lh[sub]] = True
+        sum_b += np.bincount(lb, weights=total, minlength=bc)
+    a0, a1, b0, b1 = (ob[:, None, :, j] for j in range(4))
+    active = ((xmin[:, :, None] <= a1) & (xmax[:, :, None] >= a0)
+              & (ymin[:, :, None] <= b1) & (ymax[:, :, None] >= b0)
+              & live[:, None, :] & valid[:, :, None])
+    pb, ph, pm = np.nonzero(active)
+    if pb.size:
+        K = pb.size
+        sc = _ChunkScene(vs[pb], vcount[pb], ob[pb, pm][:, None, :], np.ones(K, int),
+                         ws[pb], exact)
+        _, phit, _, pco, _ = _pose_terms(*poses(pb, ph), sc, _Scratch(K, cols), exact=exact,
+                                         want_flags=True, want_cost=True, prune=False,
+                                         boundary=False)
+        at, sub, total = fold(pb, ph, phit, pco)
+        c2[pb[at], ph[at]] = True
+        c3[pb[sub], ph[sub]] = True
+        sum_o += np.bincount(pb, weights=total, minlength=bc)
+    return c1 & valid, c2 & valid, c3 & is_step, sum_b, sum_o
+
+
+def _dense_chunk(grid, lo, hi, x, y, phi, dx, dy, dphi, prev, eta, sc, sp_all, sp_st, cs_buf,
+                 vld, stp, sum_b, sum_o, *, exact, two_pass, prune, cost_substeps, S):
+    """The dense path (``broad_phase=False``): every test on every pose of the chunk."""
+    bc = hi - lo
+    T = x.shape[1]
+    P = T * (S + 1)
+    g = grid[:, :bc]
+    for k, (cur, d) in enumerate(((x, dx), (y, dy), (phi, dphi))):
+        gk = g[k]
+        gk[:, :, 0] = cur[lo:hi]
+        if S:  # prev + eta * delta (delta of phi wrapped)
+            np.multiply(eta, d[lo:hi, :, None], out=gk[:, :, 1:])
+            gk[:, :, 1:] += prev[lo:hi, :, k : k + 1]
+    gx = g[0].reshape(bc, P)
+    gy = g[1].reshape(bc, P)
+    c = np.cos(g[2].reshape(bc, P), out=cs_buf[0, :bc])
+    s = np.sin(g[2].reshape(bc, P), out=cs_buf[1, :bc])
+    out, hit, cb, co, _ = _pose_terms(gx, gy, c, s, sc, sp_all, exact=exact,
+                                      want_flags=True, want_cost=not two_pass, prune=prune)
+    out = out.reshape(bc, T, S + 1)
+    hit = hit.reshape(bc, T, S + 1)
+    c1 = out[:, :, 0] & vld
+    c2 = hit[:, :, 0] & vld
+    c3 = (out[:, :, 1:] | hit[:, :, 1:]).any(axis=2) & stp
+    if not two_pass:
+        wgt = np.empty((bc, T, S + 1), _F32)
+        wgt[:, :, 0] = vld
+        wgt[:, :, 1:] = (stp & bool(cost_substeps))[:, :, None]
+        wgt = wgt.reshape(bc, P)
+        sum_b[lo:hi] = np.einsum("ij,ij->i", cb, wgt, dtype=np.float64)
+        sum_o[lo:hi] = np.einsum("ij,ij->i", co, wgt, dtype=np.float64)
+    else:
+        # dense states only: a cost pass over column 0 of the grid
+        _, _, cb, co, _ = _pose_terms(
+            np.ascontiguousarray(x[lo:hi]), np.ascontiguousarray(y[lo:hi]),
+            np.ascontiguousarray(c.reshape(bc, T, S + 1)[:, :, 0]),
+            np.ascontiguousarray(s.reshape(bc, T, S + 1)[:, :, 0]),
+            sc, sp_st, exact=exact, want_flags=False, want_cost=True, prune=prune)
+        w = vld.astype(_F32)
+        sum_b[lo:hi] = np.einsum("ij,ij->i", cb, w, dtype=np.float64)
+        sum_o[lo:hi] = np.einsum("ij,ij->i", co, w, dtype=np.float64)
+    return c1, c2, c3
 
 
 def _crossing(U, V, vx, vy, slope):
@@ -418,7 +557,7 @@ def _corner_distance_cost(found, sc: _ChunkScene, co: np.ndarray, P: int) -> Non
 
 def numpy_verify(states, state_mask, verts, vert_mask, obstacles, obstacle_mask, workspace,
                  limits, *, collision="exact", substeps=8, cost_substeps=True, w_b=1.0,
-                 w_o=1.0, w_s=1.0, alpha=1.0, chunk=None, prune=False):
+                 w_o=1.0, w_s=1.0, alpha=1.0, chunk=None, prune=False, broad_phase=True):
     """Verify B padded trajectories; vectorised NumPy, float32.
 
     Shapes: states (B, T, 3) rows (x, y, phi); state_mask (B, T) bool prefix (>= 1 True);
@@ -428,7 +567,10 @@ def numpy_verify(states, state_mask, verts, vert_mask, obstacles, obstacle_mask,
     max_step_ang]. Padding contents (even NaN) never matter. ``chunk`` is the number of
     trajectories per chunk (default: about ``DEFAULT_CHUNK_POSES`` poses). ``prune``
     prefilters the corner-in-polygon test by the polygon's circumradius (exact, same
-    results, scene-dependent speed; see the module docstring).
+    results, scene-dependent speed; see the module docstring). ``broad_phase`` (default,
+    the JAX kernels' algorithm) runs the obstacle tests only on (state, obstacle) pairs
+    whose polygon AABB over the state's grid column meets the rectangle; ``False`` runs
+    them densely on every pose.
 
     Returns (first_fail_state int32 (B,) (-1 if feasible), code int8 (B,) (0 feasible,
     1 C1 out_of_workspace, 2 C2 collision, 3 C3 swept_collision, 4 C4 step_size),
@@ -492,12 +634,12 @@ def numpy_verify(states, state_mask, verts, vert_mask, obstacles, obstacle_mask,
     # --- pose grid (B, T, S+1): column 0 the state, 1..S the substeps ending at h
     eta = (np.arange(1, S + 1, dtype=_F32) / _F32(S + 1))[None, None, :]
     P = T * (S + 1)
-    if chunk is None:
-        chunk = max(1, DEFAULT_CHUNK_POSES // P)
+    if chunk is None:  # the broad phase works on states, the dense path on every pose
+        chunk = max(1, DEFAULT_CHUNK_POSES // (T if broad_phase else P))
     chunk = int(min(max(1, chunk), B))
     sp_all = _Scratch(chunk, P)
     # Separate flags pass (all poses) + cost pass (dense states) only where it pays.
-    two_pass = exact and not cost_substeps
+    two_pass = exact and not cost_substeps and not broad_phase
     sp_st = _Scratch(chunk, T) if two_pass else None
     grid = np.empty((3, chunk, T, S + 1), _F32)
     cs_buf = np.empty((2, chunk, P), _F32)
@@ -511,47 +653,19 @@ def numpy_verify(states, state_mask, verts, vert_mask, obstacles, obstacle_mask,
         for lo in range(0, B, chunk):
             hi = min(B, lo + chunk)
             bc = hi - lo
-            sc = _ChunkScene(vs[lo:hi], vcount[lo:hi], ob[lo:hi], ocount[lo:hi],
-                             ws[lo:hi], exact)
-            g = grid[:, :bc]
-            for k, (cur, d) in enumerate(((x, dx), (y, dy), (phi, dphi))):
-                gk = g[k]
-                gk[:, :, 0] = cur[lo:hi]
-                if S:  # prev + eta * delta (delta of phi wrapped)
-                    np.multiply(eta, d[lo:hi, :, None], out=gk[:, :, 1:])
-                    gk[:, :, 1:] += prev[lo:hi, :, k : k + 1]
-            gx = g[0].reshape(bc, P)
-            gy = g[1].reshape(bc, P)
-            c = np.cos(g[2].reshape(bc, P), out=cs_buf[0, :bc])
-            s = np.sin(g[2].reshape(bc, P), out=cs_buf[1, :bc])
-
-            out, hit, cb, co = _pose_terms(gx, gy, c, s, sc, sp_all, exact=exact,
-                                           want_flags=True, want_cost=not two_pass,
-                                           prune=prune)
-            out = out.reshape(bc, T, S + 1)
-            hit = hit.reshape(bc, T, S + 1)
+            sc = None if broad_phase else _ChunkScene(
+                vs[lo:hi], vcount[lo:hi], ob[lo:hi], ocount[lo:hi], ws[lo:hi], exact)
             vld, stp = valid[lo:hi], is_step[lo:hi]
-            c1 = out[:, :, 0] & vld
-            c2 = hit[:, :, 0] & vld
-            c3 = (out[:, :, 1:] | hit[:, :, 1:]).any(axis=2) & stp
-            if not two_pass:
-                wgt = np.empty((bc, T, S + 1), _F32)
-                wgt[:, :, 0] = vld
-                wgt[:, :, 1:] = (stp & bool(cost_substeps))[:, :, None]
-                wgt = wgt.reshape(bc, P)
-                sum_b[lo:hi] = np.einsum("ij,ij->i", cb, wgt, dtype=np.float64)
-                sum_o[lo:hi] = np.einsum("ij,ij->i", co, wgt, dtype=np.float64)
+            if broad_phase:
+                c1, c2, c3, sum_b[lo:hi], sum_o[lo:hi] = _broad_phase_chunk(
+                    x[lo:hi], y[lo:hi], phi[lo:hi], prev[lo:hi], dphi[lo:hi], vs[lo:hi],
+                    vcount[lo:hi], ob[lo:hi], live[lo:hi], ws[lo:hi], vld, stp,
+                    exact=exact, S=S, cost_substeps=cost_substeps)
             else:
-                # dense states only: a cost pass over column 0 of the grid
-                _, _, cb, co = _pose_terms(
-                    np.ascontiguousarray(x[lo:hi]), np.ascontiguousarray(y[lo:hi]),
-                    np.ascontiguousarray(c.reshape(bc, T, S + 1)[:, :, 0]),
-                    np.ascontiguousarray(s.reshape(bc, T, S + 1)[:, :, 0]),
-                    sc, sp_st, exact=exact, want_flags=False, want_cost=True,
-                    prune=prune)
-                w = vld.astype(_F32)
-                sum_b[lo:hi] = np.einsum("ij,ij->i", cb, w, dtype=np.float64)
-                sum_o[lo:hi] = np.einsum("ij,ij->i", co, w, dtype=np.float64)
+                c1, c2, c3 = _dense_chunk(grid, lo, hi, x, y, phi, dx, dy, dphi, prev, eta,
+                                          sc, sp_all, sp_st, cs_buf, vld, stp, sum_b, sum_o,
+                                          exact=exact, two_pass=two_pass, prune=prune,
+                                          cost_substeps=cost_substeps, S=S)
 
             cd = np.where(c4[lo:hi], CODE_C4, np.where(c3, CODE_C3, np.where(
                 c1, CODE_C1, np.where(c2, CODE_C2, 0)))).astype(np.int8)

@@ -101,8 +101,8 @@ TARGETS = {
     "exact_states_per_s": 0.5e6,
     "jax_over_numpy": 10.0,
 }
-KERNEL_FUNCS = ("_dense_stage", "_gather_pairs", "_edge_terms", "_corner_terms",
-                "_scatter_pairs", "_finish_stage")
+KERNEL_FUNCS = ("_dense_stage", "_gather", "_boundary_pair_terms", "_vertex_pair_terms",
+                "_edge_terms", "_corner_terms", "_scatter", "_finish_stage")
 COMPILE_EVENTS = {
     "/jax/core/compile/backend_compile_duration": "backend_compile",
     "/jax/core/compile/jaxpr_trace_duration": "trace",
@@ -363,24 +363,9 @@ def _kernel_shape(shape) -> tuple:
 
 
 def _active_pairs(batch, cfg) -> dict | None:
-    """Exact mode's broad phase on the first kernel chunk (private kernel API).
-
-    Active (state, obstacle) pairs, their fraction of all pairs, and the pair capacity
-    the kernels cached for that shape.
-    """
+    """The broad phase's selection on the first kernel chunk (kernels.selection_counts)."""
     try:
-        kshape = _kernel_shape(batch.shape)
-        sub = batch
-        if kshape[0] != batch.shape[0]:
-            sub = jax.tree.map(lambda a: a[: kshape[0]], batch)
-        _, _, centre_box, _, _ = kernels._dense_stage(sub, cfg)
-        active = kernels._broad_phase(centre_box, sub.obstacles, sub.obstacle_mask,
-                                      sub.state_mask)
-        count = int(active.sum())
-        b, t, _, m = sub.shape
-        cap = kernels._CAPACITY.get((tuple(sub.shape), cfg.substeps, 4))
-        return {"rows": b, "active_pairs": count, "all_pairs": b * t * m,
-                "active_fraction": round(count / (b * t * m), 4), "capacity": cap}
+        return kernels.selection_counts(batch, cfg)
     except Exception as exc:  # noqa: BLE001 - diagnostics only
         return {"error": repr(exc)}
 
@@ -454,6 +439,7 @@ def bench_throughput(counter, numpy_verify, workload: str, trajs: np.ndarray, b_
     scene = scene_arrays()
     H = trajs.shape[1]
     out = {"H": H, "by_mode": {}}
+    np_prev: dict = {}  # (mode, impl) -> (B, seconds) of the largest B measured
     packed = {}
     for B in b_values:
         t0 = time.perf_counter()
@@ -464,7 +450,6 @@ def bench_throughput(counter, numpy_verify, workload: str, trajs: np.ndarray, b_
     for mode in modes:
         cfg = KernelConfig(collision=mode, substeps=SUBSTEPS)
         rows = {}
-        np_rate_prev = None  # (B, seconds) of the largest B measured, to extrapolate
         for B in b_values:
             batch, _ = packed[B]
             row = {"B": B, "shape": list(batch.shape),
@@ -491,28 +476,31 @@ def bench_throughput(counter, numpy_verify, workload: str, trajs: np.ndarray, b_
             row["verdicts"] = _verdicts(res, batch.traj_mask)
             if mode == "exact":
                 row["broad_phase"] = _active_pairs(batch, cfg)
-            # --- NumPy on the same padded arrays
+            # --- NumPy on the same padded arrays: the kernels' algorithm (broad phase,
+            # the honest baseline) and the dense all-pairs path (the previous design)
             args = _np_inputs(batch)
-            est = None if np_rate_prev is None else np_rate_prev[1] * B / np_rate_prev[0]
-            if est is not None and est * repeats > numpy_budget_s:
-                row["numpy"] = {"skipped": True, "estimated_seconds_per_call": est,
-                                "reason": f"~{est * repeats:.0f} s for {repeats} calls "
-                                          f"> {numpy_budget_s:.0f} s budget"}
-            else:
-                call = lambda a=args, md=mode: numpy_verify(*a, collision=md, substeps=SUBSTEPS)  # noqa: E731
+            for impl, broad in (("numpy", True), ("numpy_dense", False)):
+                prev = np_prev.get((mode, impl))
+                est = None if prev is None else prev[1] * B / prev[0]
+                if est is not None and est * repeats > numpy_budget_s:
+                    row[impl] = {"skipped": True, "estimated_seconds_per_call": est,
+                                 "reason": f"~{est * repeats:.0f} s for {repeats} calls "
+                                           f"> {numpy_budget_s:.0f} s budget"}
+                    continue
+                call = lambda a=args, md=mode, bp=broad: numpy_verify(  # noqa: E731
+                    *a, collision=md, substeps=SUBSTEPS, broad_phase=bp)
                 if est is None or est < 2.0:
                     call()  # warm-up (allocator, caches); pointless for big batches
                 ntimes, nres = _timed(call, repeats, 0.5, 30)
                 nmed = statistics.median(ntimes)
-                np_rate_prev = (B, nmed)
-                row["numpy"] = {"seconds_median": nmed, "seconds_min": min(ntimes),
-                                "repeats": len(ntimes), "states_per_s": B * H / nmed}
-                row["agreement_jax_vs_numpy"] = _agreement(res, nres, batch.traj_mask)
-            if "states_per_s" in row["numpy"]:
-                row["ratio_jax_over_numpy"] = (row["jax"]["states_per_s"]
-                                               / row["numpy"]["states_per_s"])
-            else:
-                row["ratio_jax_over_numpy"] = None
+                np_prev[(mode, impl)] = (B, nmed)
+                row[impl] = {"seconds_median": nmed, "seconds_min": min(ntimes),
+                             "repeats": len(ntimes), "states_per_s": B * H / nmed}
+                row[f"agreement_jax_vs_{impl}"] = _agreement(res, nres, batch.traj_mask)
+            for impl in ("numpy", "numpy_dense"):
+                key = "ratio_jax_over_numpy" + ("" if impl == "numpy" else "_dense")
+                row[key] = (row["jax"]["states_per_s"] / row[impl]["states_per_s"]
+                            if "states_per_s" in row[impl] else None)
             row["other_cpu_fraction"] = CPU.stop(snap)
             rows[str(B)] = row
             log(f"  {workload:11s} {mode:6s} B={B:5d}  jax {row['jax']['states_per_s']:11.4g}/s"
@@ -681,8 +669,8 @@ def format_table(results) -> str:
         lines.append(f"[{workload}]  H={wres['H']}  dense states verified+costed per second "
                      "(median)")
         lines.append(f"{'mode':6s} {'B':>5s} {'kernel B':>8s} {'JAX':>11s} {'NumPy':>11s} "
-                     f"{'JAX/NumPy':>9s} {'first call':>10s} {'compile':>8s} {'other CPU':>9s}"
-                     "  verdicts (JAX)")
+                     f"{'JAX/NumPy':>9s} {'NumPy dense':>11s} {'JAX/dense':>9s} "
+                     f"{'first call':>10s} {'compile':>8s} {'other CPU':>9s}  verdicts (JAX)")
         for mode, rows in wres["by_mode"].items():
             for row in rows.values():
                 j = row["jax"]
@@ -690,16 +678,22 @@ def format_table(results) -> str:
                 ns = "skipped" if n.get("skipped") else f"{n['states_per_s']:.4g}"
                 ratio = row["ratio_jax_over_numpy"]
                 rs = "-" if ratio is None else f"{ratio:.2f}x"
+                nd = row["numpy_dense"]
+                nds = "skipped" if nd.get("skipped") else f"{nd['states_per_s']:.4g}"
+                rd = row["ratio_jax_over_numpy_dense"]
+                rds = "-" if rd is None else f"{rd:.1f}x"
                 verd = ", ".join(f"{k} {v}" for k, v in row["verdicts"].items())
                 kb = row["kernel_shape"][0]
                 kbs = f"{kb}" if kb == row["shape"][0] else f"{row['shape'][0] // kb}x{kb}"
                 oc = row.get("other_cpu_fraction")
                 ocs = "-" if oc is None else f"{oc:.2f}"
                 lines.append(f"{mode:6s} {row['B']:5d} {kbs:>8s} {j['states_per_s']:11.4g} "
-                             f"{ns:>11s} {rs:>9s} {j['first_call_s']:9.2f}s "
+                             f"{ns:>11s} {rs:>9s} {nds:>11s} {rds:>9s} {j['first_call_s']:9.2f}s "
                              f"{j['compile_s']:7.2f}s {ocs:>9s}  {verd}")
-                if n.get("skipped"):
-                    lines.append(f"{'':13s}(NumPy B={row['B']} skipped: {n['reason']})")
+                for impl in ("numpy", "numpy_dense"):
+                    if row[impl].get("skipped"):
+                        lines.append(f"{'':13s}({impl} B={row['B']} skipped: "
+                                     f"{row[impl]['reason']})")
     ref = results.get("reference")
     lines.append("")
     if ref and "by_mode" in ref:

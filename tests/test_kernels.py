@@ -441,9 +441,11 @@ def test_padding_invariance_and_garbage(cases, mode):
             assert np.all(np.isfinite(out["cost"][: len(cases)]))
 
 
-def test_pair_capacity_overflow_matches_reference():
-    """Every (state, obstacle) pair near the path: the exact stage's pair list overflows
-    its first bucket and is retried larger; nothing may be dropped."""
+def test_pair_capacity_overflow_matches_reference(monkeypatch):
+    """Many (state, obstacle) pairs near the path and a first pair list of 16 slots: the
+    list overflows, is retried larger, and nothing may be dropped."""
+    monkeypatch.setattr(K, "_initial_capacity", lambda n_pairs: 16)
+    K._CAPACITY.clear()
     rng = np.random.default_rng(31)
     cases = []
     for _ in range(BASE["pad_batch"]):
@@ -461,8 +463,8 @@ def test_pair_capacity_overflow_matches_reference():
     out = kernels_f64(cases, K.KernelConfig())
     assert_matches_reference(cases, out, ref.RefConfig())
     shape = (BASE["pad_batch"], BASE["pad_states"], BASE["pad_verts"], BASE["pad_obstacles"])
-    default = max(256, shape[0] * shape[1] * shape[3] // 16)
-    assert K._CAPACITY[(shape, 8, 4)] > default  # the retry did happen
+    assert max(K._CAPACITY[(shape, 8)]) > 16  # the retry did happen
+    K._CAPACITY.clear()
 
 
 def test_masked_obstacle_in_the_middle():
