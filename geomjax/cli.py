@@ -47,6 +47,17 @@ def compose(config_name: str, overrides: Sequence[str]):
     return cfg
 
 
+def scene_ranges(split: str, overrides: Sequence[str] = ()):
+    """The generator ranges of ``split`` (conf/scene_ranges/<split>.yaml) as a config.
+
+    The group is not called ``scenes`` because ``scenes=FILE.jsonl`` is every other
+    command's scene-file setting, and Hydra would read it as a group choice.
+    """
+    if not (CONF_DIR / "scene_ranges" / f"{split}.yaml").exists():
+        raise UsageError(f"split={split}: no conf/scene_ranges/{split}.yaml (use id or ood)")
+    return compose("scenes_cmd", [f"scene_ranges={split}", *overrides]).scene_ranges
+
+
 def cmd_scenes(overrides: Sequence[str]) -> None:
     """Generate a scene set: split=id|ood n=... seed=... out=FILE.jsonl."""
     from geomjax.generator import generate_scenes, load_ranges
@@ -54,12 +65,12 @@ def cmd_scenes(overrides: Sequence[str]) -> None:
 
     overrides = list(overrides)
     split = next((o.split("=", 1)[1] for o in overrides if o.startswith("split=")), None)
-    if split is not None and not any(o.startswith("scenes=") for o in overrides):
-        if not (CONF_DIR / "scenes" / f"{split}.yaml").exists():
-            raise UsageError(f"split={split}: no conf/scenes/{split}.yaml (use id or ood)")
-        overrides.append(f"scenes={split}")
+    if split is not None and not any(o.startswith("scene_ranges=") for o in overrides):
+        if not (CONF_DIR / "scene_ranges" / f"{split}.yaml").exists():
+            raise UsageError(f"split={split}: no conf/scene_ranges/{split}.yaml (use id or ood)")
+        overrides.append(f"scene_ranges={split}")
     cfg = compose("scenes_cmd", overrides)
-    ranges = load_ranges(cfg.scenes)
+    ranges = load_ranges(cfg.scene_ranges)
     n = int(cfg.n)
     if n < 0:
         raise UsageError(f"n={n}: must be >= 0")
@@ -94,7 +105,7 @@ def cmd_demo(overrides: Sequence[str]) -> None:
     from geomjax.demo import run_demo
 
     cfg = compose("demo_cmd", overrides)
-    ranges = {split: compose("scenes_cmd", [f"scenes={split}"]).scenes for split in ("id", "ood")}
+    ranges = {split: scene_ranges(split) for split in ("id", "ood")}
     run_demo(cfg, ranges)
 
 

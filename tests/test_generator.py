@@ -15,7 +15,7 @@ OBJECTS = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "objects" / "default.
 
 
 def ranges(split: str, **changes):
-    data = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "scenes" / f"{split}.yaml"))
+    data = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "scene_ranges" / f"{split}.yaml"))
     data.update(changes)
     return load_ranges(data)
 
