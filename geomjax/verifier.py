@@ -23,10 +23,16 @@ from geomjax.scene import Scene, SceneError, iter_jsonl, parse_scene
 
 @dataclass(frozen=True)
 class Case:
-    """One trajectory to verify against its scene."""
+    """One trajectory to verify against its scene.
+
+    ``segment`` is set for densified waypoint inputs: segment[h] indexes the waypoint of
+    P = [start, w1..wn, goal] that ends the segment holding state h (geomjax.densify);
+    the verdict then also names ``first_fail_waypoint``.
+    """
 
     scene: Scene
     states: np.ndarray  # (T, 3)
+    segment: np.ndarray | None = None  # (T,) int, only for waypoint inputs
 
 
 def kernel_config(verifier: Mapping, reward: Mapping) -> KernelConfig:
@@ -66,7 +72,10 @@ class Verifier:
         return arrays
 
     def verify(self, cases: Sequence[Case]) -> list[dict]:
-        """Verdicts, in order: feasible, violation, first_fail_state, cost, reward."""
+        """Verdicts, in order: feasible, violation, first_fail_state, cost, reward.
+
+        Cases with a ``segment`` (densified waypoints) also get ``first_fail_waypoint``.
+        """
         if not cases:
             return []
         batch = pack_batch([self.scene_arrays(c.scene) for c in cases],
@@ -76,7 +85,7 @@ class Verifier:
         code = np.asarray(result.code)
         cost = np.asarray(result.cost, dtype=np.float64)
         rew = np.asarray(result.reward, dtype=np.float64)
-        return [
+        verdicts = [
             {
                 "feasible": bool(code[i] == 0),
                 "violation": VIOLATIONS[int(code[i])],
@@ -86,6 +95,11 @@ class Verifier:
             }
             for i in range(len(cases))
         ]
+        for case, verdict in zip(cases, verdicts, strict=True):
+            if case.segment is not None:
+                fail = verdict["first_fail_state"]
+                verdict["first_fail_waypoint"] = None if fail is None else int(case.segment[fail])
+        return verdicts
 
 
 def parse_states(value: object, where: str, field: str = "states") -> np.ndarray:
@@ -101,8 +115,21 @@ def parse_states(value: object, where: str, field: str = "states") -> np.ndarray
     return np.asarray(value, dtype=np.float64)
 
 
-def iter_cases(path: str | Path) -> Iterator[tuple[int, dict, Case]]:
-    """(line, raw record, case) per input line of a verify JSONL file; errors name the line."""
+def parse_waypoints(value: object, where: str, field: str = "waypoints") -> np.ndarray:
+    """An (n, 3) float array from JSON (n may be 0: P = [start, goal]), or SceneError."""
+    if isinstance(value, list) and not value:
+        return np.zeros((0, 3))
+    return parse_states(value, where, field)
+
+
+def iter_cases(path: str | Path, densifier_factory=None) -> Iterator[tuple[int, dict, Case]]:
+    """(line, raw record, case) per input line of a verify JSONL file; errors name the line.
+
+    A ``waypoints`` line is densified (geomjax.densify) into a case with a ``segment``;
+    the densifier comes from ``densifier_factory()`` the first time one is needed (a
+    default Densifier when no factory is given).
+    """
+    densifier = None
     for lineno, record in iter_jsonl(path):
         where = f"{path}:{lineno}"
         if not isinstance(record, dict):
@@ -113,17 +140,28 @@ def iter_cases(path: str | Path) -> Iterator[tuple[int, dict, Case]]:
         if "states" in record:
             states = parse_states(record["states"], where)
         elif "waypoints" in record:
-            raise SceneError(
-                f"{where}: 'waypoints' inputs need the densifier, which is not built yet; "
-                "give dense 'states' instead")
+            waypoints = parse_waypoints(record["waypoints"], where)
+            if densifier is None:
+                if densifier_factory is None:
+                    from geomjax.densify import Densifier
+
+                    densifier_factory = Densifier
+                densifier = densifier_factory()
+            dense = densifier.densify(scene, waypoints)
+            yield lineno, record, Case(scene, dense.states, dense.segment)
+            continue
         else:
             raise SceneError(f"{where}: give either 'states' or 'waypoints'")
         yield lineno, record, Case(scene, states)
 
 
 def verify_file(input_path: str | Path, output_path: str | Path, verifier: Verifier,
-                batch_size: int = 256, progress: bool = True) -> int:
+                batch_size: int = 256, progress: bool = True, densifier=None) -> int:
     """Stream ``input_path`` to verdicts in ``output_path``; returns the number written.
+
+    ``waypoints`` lines are densified by ``densifier`` (by default a Densifier with its
+    default config, checking with this verifier's kernel config and dtype), made only
+    when the file holds such a line.
 
     On a bad line the verdicts of every earlier line are written and flushed first, so a
     failure loses nothing already done; then the SceneError propagates.
@@ -133,6 +171,15 @@ def verify_file(input_path: str | Path, output_path: str | Path, verifier: Verif
     written = 0
     pending: list[tuple[dict, Case]] = []
     bar = _progress(progress)
+
+    def densifier_factory():
+        if densifier is not None:
+            return densifier
+        from geomjax.densify import Densifier, DensifyConfig
+
+        dtype = "float64" if verifier.dtype == np.float64 else "float32"
+        return Densifier(DensifyConfig(dtype=dtype), kernel_cfg=verifier.cfg)
+
     with output_path.open("w") as out:
 
         def flush() -> None:
@@ -146,7 +193,7 @@ def verify_file(input_path: str | Path, output_path: str | Path, verifier: Verif
             pending.clear()
 
         try:
-            for _, record, case in iter_cases(input_path):
+            for _, record, case in iter_cases(input_path, densifier_factory):
                 pending.append((record, case))
                 if len(pending) >= batch_size:
                     flush()

@@ -75,7 +75,7 @@ def test_bad_line_keeps_earlier_verdicts(scene_file, tmp_path, capsys):
     "with_scene, record, expected",
     [
         (False, {"states": [[0, 0, 0]]}, "missing field 'scene'"),
-        (True, {"waypoints": [[1, 1, 0]]}, "densifier"),
+        (True, {"waypoints": [[1, 1]]}, "field 'waypoints[0]'"),
         (True, {"states": [[0, 0]]}, "field 'states[0]'"),
         (True, {"states": [[0, 0, "x"]]}, "field 'states[0]'"),
         (True, {"states": []}, "field 'states'"),
