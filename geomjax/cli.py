@@ -41,7 +41,7 @@ def compose(config_name: str, overrides: Sequence[str]):
         OmegaConf.resolve(cfg)
         missing = sorted(OmegaConf.missing_keys(cfg))
     except (HydraException, OmegaConfBaseException) as err:
-        raise UsageError(f"config: {err}") from None
+        raise UsageError("config: " + " ".join(str(err).split())) from None
     if missing:
         raise UsageError(f"missing required setting(s): {', '.join(f'{k}=...' for k in missing)}")
     return cfg
@@ -101,12 +101,10 @@ def cmd_verify(overrides: Sequence[str]) -> None:
 
 
 def cmd_demo(overrides: Sequence[str]) -> None:
-    """Run the reduced-scale demo: scenes, straight-line verification, a figure."""
+    """Run the reduced-scale demo: data sets, Table-1 evaluation, figures."""
     from geomjax.demo import run_demo
 
-    cfg = compose("demo_cmd", overrides)
-    ranges = {split: scene_ranges(split) for split in ("id", "ood")}
-    run_demo(cfg, ranges)
+    run_demo(compose("demo_cmd", overrides))
 
 
 # name -> (where the function lives, one-line summary). Commands load lazily so that
@@ -124,6 +122,34 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "grpo": ("trainer.grpo_cmd:cmd_grpo", "GRPO on the SFT LoRA adapters"),
     "demo": ("geomjax.cli:cmd_demo", "the main job at reduced scale on the CPU"),
 }
+
+
+def expand_sweeps(overrides: Sequence[str]) -> list[list[str]]:
+    """Hydra multirun sweeps (``key=a,b``, ``key=range(1,4)``, ...) expanded into runs.
+
+    The cartesian product of every sweep, in the order given, with Hydra's own override
+    grammar (so quoting and ``choice(...)`` behave as with ``@hydra.main``); runs go one
+    after another in this process, which keeps JAX compiles and model loads warm.
+    """
+    import itertools
+
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    try:
+        parsed = OverridesParser.create().parse_overrides(list(overrides))
+    except HydraException as err:
+        raise UsageError(f"override: {err}") from None
+    axes = []
+    for item in parsed:
+        if item.is_sweep_override():
+            line = item.input_line or ""
+            prefix = line[: len(line) - len(line.lstrip("+~"))]
+            key = item.get_key_element()
+            axes.append([f"{prefix}{key}={value}" for value in item.sweep_string_iterator()])
+        else:
+            axes.append([item.input_line])
+    return [list(run) for run in itertools.product(*axes)]
 
 
 def resolve(name: str) -> Callable[[Sequence[str]], None]:
@@ -160,8 +186,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"narrowpass: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
         return 2
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    multirun = any(o in ("-m", "--multirun") for o in overrides)
+    overrides = [o for o in overrides if o not in ("-m", "--multirun")]
     try:
-        resolve(name)(overrides)
+        command = resolve(name)
+        runs = expand_sweeps(overrides) if multirun else [overrides]
+        for k, run in enumerate(runs):
+            if multirun:
+                print(f"[{k + 1}/{len(runs)}] narrowpass {name} {' '.join(run)}", flush=True)
+            command(run)
     except (UserError, SceneError, GeneratorConfigError) as err:
         print(f"narrowpass {name}: error: {err}", file=sys.stderr)
         return 2

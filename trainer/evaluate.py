@@ -1,0 +1,279 @@
+"""The evaluation harness: scenes in, per-scene records, Table-1 metrics and figures out.
+
+For every scene: ask the policy (in batches), parse (text), densify (waypoints), verify
+(exact mode by default, the verifier config of the run), score; optionally retry failed
+answers with the verifier's failure note (``eval.retries``). Files, per policy label:
+
+* ``DIR/<label>/scenes.jsonl``: one record per scene, appended batch by batch, so a killed
+  run resumes where it stopped (records already there are kept, a torn last line is
+  dropped);
+* ``DIR/<label>/metrics.json``: :func:`trainer.metrics.compute_metrics` of the records;
+* ``DIR/<label>/best.png`` / ``worst.png``: the best and worst scenes by reward;
+* ``DIR/table.md``: one row per policy evaluated into DIR (every ``*/metrics.json``).
+
+A record: ``scene_id``, ``split``, ``policy``, ``scene`` (the scene JSON, so figures and
+re-verification need no other file), ``attempts`` (each with ``answer``, ``parse_ok``,
+``parse_reason``, ``parse_detail``, ``waypoints``, ``verdict``, ``note``, ``reason``,
+``plan_seconds``), the first attempt's fields repeated at top level (``answer``,
+``parse_reason``, ``waypoints``, ``verdict``: what single-shot metrics and the plot
+command read), ``seconds`` (wall time for the scene) and, with ``eval.save_states``, the
+dense ``states`` of the first attempt.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from geomjax.cli import UsageError
+from geomjax.scene import Scene
+from trainer.metrics import compute_metrics, markdown_table
+from trainer.policies import Policy, PolicyOutput
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    """The ``eval`` config group (conf/eval/default.yaml), checked."""
+
+    batch_size: int = 8
+    retries: int = 0
+    save_states: bool = False
+    figures: int = 3
+    limit: int | None = None
+    tolerant_parse: bool = False
+    label: str | None = None
+
+    @classmethod
+    def from_cfg(cls, cfg: Mapping | None) -> EvalSettings:
+        data = dict(cfg or {})
+        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise UsageError(f"eval.{unknown[0]}: unknown setting")
+        out = cls(**data)
+        for name in ("batch_size",):
+            if int(getattr(out, name)) < 1:
+                raise UsageError(f"eval.{name}={getattr(out, name)}: must be >= 1")
+        for name in ("retries", "figures"):
+            if int(getattr(out, name)) < 0:
+                raise UsageError(f"eval.{name}={getattr(out, name)}: must be >= 0")
+        if out.limit is not None and int(out.limit) < 0:
+            raise UsageError(f"eval.limit={out.limit}: must be >= 0 or null")
+        return out
+
+
+def _round(a: np.ndarray | None, decimals: int = 5) -> list | None:
+    return None if a is None else np.round(np.asarray(a, float), decimals).tolist()
+
+
+class Scorer:
+    """Parse, densify and verify the outputs of one batch (shared densifier and caches)."""
+
+    def __init__(self, kernel_cfg, densifier, prompts=None, tolerant: bool = False):
+        self.kernel_cfg = kernel_cfg
+        self.densifier = densifier
+        self.prompts = prompts
+        self.tolerant = tolerant
+
+    def expected_rows(self, scene: Scene) -> int:
+        return scene.waypoints_per_opening * len(scene.openings)
+
+    def score(self, scene: Scene, out: PolicyOutput) -> tuple[dict, np.ndarray | None]:
+        """(attempt record, dense states or None) of one output."""
+        from geomjax.densify import verify_dense
+
+        att = {"answer": out.text, "parse_ok": None, "parse_reason": None, "parse_detail": None,
+               "waypoints": None, "verdict": None, "reason": out.reason,
+               "plan_seconds": round(out.plan_seconds, 6), "info": out.info}
+        waypoints, states, dense = out.waypoints, out.states, None
+        if out.text is not None:
+            from trainer.parsing import parse_waypoints
+
+            parsed = parse_waypoints(out.text, self.expected_rows(scene), tolerant=self.tolerant)
+            att["parse_ok"] = parsed.ok
+            att["parse_reason"] = None if parsed.ok else str(parsed.reason)
+            att["parse_detail"] = parsed.detail or None
+            waypoints = parsed.waypoints if parsed.ok else None
+        elif waypoints is not None or states is not None:
+            att["parse_ok"] = True  # a plan was returned (Parse % of non-text policies)
+        else:
+            att["parse_ok"] = False
+        if waypoints is not None:
+            att["waypoints"] = _round(waypoints)
+            dense = self.densifier.densify(scene, np.asarray(waypoints, float))
+            states = dense.states
+        if states is not None:
+            att["verdict"] = verify_dense(scene, [dense if dense is not None else states],
+                                          self.kernel_cfg)[0]
+        return att, states
+
+    def note(self, scene: Scene, att: Mapping) -> str:
+        """The failure note of an attempt, as failure-driven SFT writes it."""
+        from trainer.prompts import failure_note
+
+        n = self.expected_rows(scene)
+        if att.get("answer") is not None and not att.get("parse_ok"):
+            return failure_note(parse_reason=att.get("parse_reason") or "unparsed")
+        verdict = att.get("verdict")
+        if verdict is None:
+            return failure_note(parse_reason=att.get("reason") or "no plan")
+        return failure_note(verdict, n_waypoints=n)
+
+
+def read_records(path: Path) -> list[dict]:
+    """Records already written; a torn last line (a kill mid-write) is cut off the file."""
+    if not path.exists():
+        return []
+    records, good_bytes = [], 0
+    with path.open("rb") as handle:
+        for raw in handle:
+            try:
+                records.append(json.loads(raw))
+            except json.JSONDecodeError:
+                break
+            if not raw.endswith(b"\n"):
+                records.pop()
+                break
+            good_bytes += len(raw)
+    if good_bytes != path.stat().st_size:
+        with path.open("r+b") as handle:
+            handle.truncate(good_bytes)
+    return records
+
+
+def _batches(items: Sequence, size: int) -> Iterator[Sequence]:
+    for i in range(0, len(items), size):
+        yield items[i:i + size]
+
+
+def evaluate(policy: Policy, scenes: Sequence[Scene], out_dir: Path, scorer: Scorer,
+             settings: EvalSettings, *, progress: bool = True, log=print) -> dict:
+    """Evaluate ``policy`` on ``scenes`` into ``out_dir`` (resumable); returns the metrics."""
+    from tqdm import tqdm
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    records_path = out_dir / "scenes.jsonl"
+    done = read_records(records_path)
+    done_ids = {r["scene_id"] for r in done}
+    todo = [s for s in scenes if s.id not in done_ids]
+    if done:
+        log(f"resuming {out_dir}: {len(done)} scenes done, {len(todo)} to go")
+    bar = tqdm(total=len(scenes), initial=len(scenes) - len(todo), desc=f"eval {policy.name}",
+               unit="scene", disable=not progress)
+    with records_path.open("a") as handle:
+        for batch in _batches(todo, settings.batch_size):
+            t0 = time.perf_counter()
+            attempts: list[list[dict]] = [[] for _ in batch]
+            first_states: list[np.ndarray | None] = [None] * len(batch)
+            pending = list(range(len(batch)))
+            notes: list[str | None] = [None] * len(batch)
+            for round_ in range(settings.retries + 1):
+                outs = policy.answer([batch[i] for i in pending], [notes[i] for i in pending])
+                still = []
+                for i, out in zip(pending, outs, strict=True):
+                    att, states = scorer.score(batch[i], out)
+                    att["note"] = notes[i]
+                    attempts[i].append(att)
+                    if round_ == 0:
+                        first_states[i] = states
+                    feasible = bool(att["verdict"] and att["verdict"]["feasible"])
+                    if not feasible and policy.kind == "text":
+                        notes[i] = scorer.note(batch[i], att)
+                        still.append(i)
+                pending = still
+                if not pending:
+                    break
+            per_scene = (time.perf_counter() - t0) / len(batch)
+            for i, scene in enumerate(batch):
+                first = attempts[i][0]
+                record = {"scene_id": scene.id, "split": scene.split, "policy": policy.name,
+                          "label": out_dir.name,
+                          "answer": first["answer"], "parse_reason": first["parse_reason"],
+                          "waypoints": first["waypoints"], "verdict": first["verdict"],
+                          "seconds": round(per_scene, 6), "attempts": attempts[i],
+                          "scene": scene.model_dump(mode="json")}
+                if settings.save_states and first_states[i] is not None:
+                    record["states"] = _round(first_states[i])
+                handle.write(json.dumps(record) + "\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+            bar.update(len(batch))
+    bar.close()
+    records = read_records(records_path)
+    wanted = {s.id for s in scenes}
+    records = [r for r in records if r["scene_id"] in wanted]
+    metrics = compute_metrics(records)
+    metrics["policy"] = policy.name
+    _write_json(out_dir / "metrics.json", metrics)
+    if settings.figures:
+        _figures(records, out_dir, settings.figures, log)
+    return metrics
+
+
+def _write_json(path: Path, data) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    tmp.replace(path)
+
+
+def _figures(records: list[dict], out_dir: Path, n: int, log) -> None:
+    """Best and worst scenes by reward (first attempt), drawn with their verdicts."""
+    from geomjax.plot import Plan, complete_plans, save_plan_grid
+    from geomjax.scene import parse_scene
+
+    drawable = [r for r in records if r.get("verdict") is not None]
+    if not drawable:
+        return
+    ranked = sorted(drawable, key=lambda r: (-r["verdict"]["reward"], r["scene_id"]))
+    for name, chosen in (("best", ranked[:n]), ("worst", ranked[::-1][:n])):
+        plans = [Plan(scene=parse_scene(r["scene"]),
+                      waypoints=None if r.get("waypoints") is None else np.asarray(r["waypoints"]),
+                      states=None if r.get("states") is None else np.asarray(r["states"]),
+                      verdict=r["verdict"] if r.get("states") is not None else None,
+                      label=f"{r['policy']} {r['scene_id']}")
+                 for r in chosen]
+        try:
+            plans = complete_plans(plans)
+            path = save_plan_grid(plans, out_dir / f"{name}.png", columns=min(3, len(plans)))
+            log(f"figure: {path}")
+        except Exception as err:  # noqa: BLE001 - a figure must not lose an evaluation
+            log(f"figure {name} skipped: {err}")
+
+
+def write_table(root: Path) -> Path:
+    """``root/table.md`` from every ``root/*/metrics.json`` (one row per policy)."""
+    rows = {}
+    for path in sorted(root.glob("*/metrics.json")):
+        rows[path.parent.name] = json.loads(path.read_text())
+    table = root / "table.md"
+    tmp = table.with_suffix(".md.tmp")
+    tmp.write_text(markdown_table(rows))
+    tmp.replace(table)
+    return table
+
+
+def load_eval_scenes(path: str | os.PathLike, limit: int | None) -> list[Scene]:
+    """Scenes of an evaluation file: scene lines, or demos records ``{"scene": ...}``."""
+    from geomjax.scene import iter_jsonl, parse_scene
+
+    scenes = []
+    for lineno, data in iter_jsonl(path):
+        if limit is not None and len(scenes) >= limit:
+            break
+        where = f"{path}:{lineno}"
+        if isinstance(data, dict) and isinstance(data.get("scene"), dict):
+            scenes.append(parse_scene(data["scene"], where, "scene."))
+        else:
+            scenes.append(parse_scene(data, where))
+    if not scenes:
+        raise UsageError(f"scenes={path}: the file holds no scenes")
+    ids = [s.id for s in scenes]
+    if len(set(ids)) != len(ids):
+        dup = next(i for i in ids if ids.count(i) > 1)
+        raise UsageError(f"scenes={path}: scene id {dup!r} appears twice (ids key the records)")
+    return scenes
