@@ -1,7 +1,7 @@
 # `narrowpass densify input=cases.jsonl output=dense.jsonl`
 defaults:
   - densify: default   # lattice, windows and budgets (conf/densify/default.yaml)
-  - verifier: default  # collision mode and substeps the plans are checked and verified with
+  - verifier: default  # collision mode, substeps and dtype the plans are checked and verified with (its dtype is the densifier's too)
   - reward: default    # cost weights and alpha of the verdicts written
   - _self_
 input: ???             # JSONL: one {"scene": {...}, "waypoints": [[x, y, phi], ...]} per line

@@ -158,7 +158,7 @@ def run_set(name: str, ranges, objects, seed: int, n: int, setup: Mapping, *,
     from tqdm import tqdm
 
     ranges = ranges.model_copy(update={"id_prefix": PREFIX[name]})
-    limit = max_draws if until_solved else n
+    limit = (max_draws if until_solved else n) if n > 0 else 0
     kept: list[tuple[object, dict]] = []
     stats = {"drawn": 0, "solved": 0, "failed": Counter()}
     seconds: list[float] = []

@@ -510,6 +510,8 @@ class SceneLattice:
         if not targets:
             return SearchResult(None, 0, "no free lattice pose one step from the segment end")
         i0, i1, j0, j1 = window
+        if i0 > i1 or j0 > j1:
+            return SearchResult(None, 0, "the search window holds no lattice cell")
         hcell = self.cell_distance(target_pose, window)
         phit = float(target_pose[2])
         wr, w = self.cfg.rotation_weight, heuristic_weight
