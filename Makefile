@@ -27,6 +27,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/verify_bench.py
+	$(BIN)/python bench/densify_bench.py
+	$(BIN)/python bench/planners_bench.py
+	$(BIN)/python bench/eval_bench.py
+	$(BIN)/python bench/llm_bench.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check geomjax trainer rollout_workers tests bench

@@ -1,51 +1,58 @@
-"""``narrowpass demo``: generate small ID and OOD sets, verify straight-line plans, draw.
+"""``narrowpass demo``: the main job at reduced scale on the CPU.
 
-A newcomer's first run: it touches the scene generator, the JSONL contracts, the
-streaming verifier and the figures, at a scale that takes seconds on a laptop CPU.
+A newcomer's first run, touching every part that exists, at a scale of minutes:
+
+1. data sets (``narrowpass demos``): expert demonstrations on ID scenes, and ID + OOD
+   evaluation scenes, with the manifest;
+2. the Table-1 evaluation (``narrowpass eval -m``) of the expert, the straight line and
+   the sub-goal PRM on the evaluation scenes, and of the base SmolLM2 model on the first
+   few (it answers at tens of tokens per second on a CPU);
+3. figures: the scenes, and the policies' plans side by side.
+
+Every step is the real command with small sizes, so what it prints is what the full
+runs print.
 """
 
 from __future__ import annotations
 
 import json
-from collections import Counter
 from pathlib import Path
 
-from geomjax.generator import generate_scenes, load_ranges
-from geomjax.plot import save_scene_grid
-from geomjax.scene import load_scenes, save_scenes
-from geomjax.verifier import Verifier, kernel_config, straight_line, verify_file
+from geomjax.cli import UsageError
 
 
-def run_demo(cfg, ranges_by_split) -> dict:
+def _run(argv: list[str]) -> None:
+    from geomjax.cli import main
+
+    print(f"\n$ narrowpass {' '.join(argv)}", flush=True)
+    if main(argv) != 0:
+        raise UsageError(f"demo step failed: narrowpass {' '.join(argv)}")
+
+
+def run_demo(cfg) -> Path:
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {}
-    for split, n in (("id", int(cfg.n_id)), ("ood", int(cfg.n_ood))):
-        ranges = load_ranges(ranges_by_split[split])
-        paths[split] = out / f"scenes_{split}.jsonl"
-        save_scenes(generate_scenes(ranges, cfg.objects, n, int(cfg.seed)), paths[split])
-        print(f"wrote {n} {split} scenes to {paths[split]}")
-
-    scenes = load_scenes(paths["id"]) + load_scenes(paths["ood"])
-    cases_path = out / "straight_cases.jsonl"
-    with cases_path.open("w") as handle:
-        for scene in scenes:
-            record = {"scene": scene.model_dump(mode="json"),
-                      "states": straight_line(scene).round(6).tolist()}
-            handle.write(json.dumps(record) + "\n")
-    verdicts_path = out / "straight_verdicts.jsonl"
-    verifier = Verifier(kernel_config(cfg.verifier, cfg.reward), dtype=str(cfg.verifier.dtype))
-    verify_file(cases_path, verdicts_path, verifier, progress=False)
-    verdicts = [json.loads(line) for line in verdicts_path.read_text().splitlines()]
-    tally = Counter(v["violation"] or "feasible" for v in verdicts)
-    mean_reward = sum(v["reward"] for v in verdicts) / len(verdicts)
-    print(f"verified {len(verdicts)} straight-line trajectories -> {verdicts_path}")
-    print("  verdicts: " + ", ".join(f"{k}={v}" for k, v in sorted(tally.items())))
-    print(f"  mean reward: {mean_reward:.4f}")
-
-    k = int(cfg.plot_scenes)
-    shown = scenes[: k // 2] + load_scenes(paths["ood"])[: k - k // 2]
-    figure = save_scene_grid(shown, out / "scenes.png",
-                             trajectories=[straight_line(s) for s in shown])
-    print(f"figure: {figure}")
-    return {"verdicts": dict(tally), "mean_reward": mean_reward}
+    data = out / "data"
+    _run(["demos", f"out={data}", f"n_train={int(cfg.n_train)}", f"n_eval_id={int(cfg.n_eval_id)}",
+          f"n_eval_ood={int(cfg.n_eval_ood)}", f"jobs={int(cfg.jobs)}"])
+    mixed = data / "eval_all.jsonl"
+    with mixed.open("w") as handle:
+        for name in ("eval_id.jsonl", "eval_ood.jsonl"):
+            handle.write((data / name).read_text())
+    common = [f"scenes={mixed}", f"out={out / 'eval'}", f"eval.figures={int(cfg.figures)}",
+              "eval.save_states=true"]
+    _run(["eval", "-m", f"policy={','.join(cfg.policies)}", *common])
+    if int(cfg.llm_scenes) > 0:  # the base model is slow on a CPU: a few scenes only
+        _run(["eval", "policy=llm", f"eval.limit={int(cfg.llm_scenes)}", "eval.batch_size=1",
+              *common])
+    _run(["plot", f"scenes={mixed}", f"out={out / 'scenes.png'}", f"n={int(cfg.plot_scenes)}"])
+    shown = list(cfg.policies) + (["llm"] if int(cfg.llm_scenes) > 0 else [])
+    plans = [str(out / "eval" / p / "scenes.jsonl") for p in shown]
+    ids = [json.loads(line)["scene"]["id"]
+           for line in mixed.read_text().splitlines()[: min(int(cfg.compare_scenes),
+                                                            max(1, int(cfg.llm_scenes)))]]
+    _run(["plot", f"plans=[{','.join(plans)}]", f"ids=[{','.join(ids)}]",
+          f"out={out / 'comparison.png'}"])
+    table = out / "eval" / "table.md"
+    print(f"\nTable ({table}):\n")
+    print(table.read_text())
+    return table

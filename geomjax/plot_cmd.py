@@ -116,6 +116,10 @@ def iter_plans(path: str | Path, scenes_by_id: Mapping[str, Scene] | None = None
         if record.get("verdict") is not None:
             verdict = _verdict(record["verdict"], where, None if states is None else len(states),
                                has_plan=waypoints is not None or states is not None)
+        if waypoints is None and states is None and verdict is None and record.get("parse_reason"):
+            # An evaluation record whose answer did not parse: a panel that says so.
+            verdict = {"feasible": False, "violation": f"unparsed: {record['parse_reason']}",
+                       "reward": 0.0}
         if waypoints is None and states is None and verdict is None:
             raise SceneError(f"{where}: field 'waypoints': give 'waypoints' or 'states' "
                              "(or a 'verdict' for a plan that failed to parse)")

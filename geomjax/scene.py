@@ -251,9 +251,16 @@ def iter_jsonl(path: str | Path) -> Iterator[tuple[int, object]]:
 
 
 def iter_scenes(path: str | Path) -> Iterator[Scene]:
-    """Stream the scenes of a JSONL data set, one validated scene per line."""
+    """Stream the scenes of a JSONL data set, one validated scene per line.
+
+    A line may also be a record holding its scene under ``"scene"`` (what
+    ``narrowpass demos`` and ``eval`` write), so those files serve as scene files too.
+    """
     for lineno, data in iter_jsonl(path):
-        yield parse_scene(data, f"{path}:{lineno}")
+        if isinstance(data, dict) and isinstance(data.get("scene"), dict) and "workspace" not in data:
+            yield parse_scene(data["scene"], f"{path}:{lineno}", "scene.")
+        else:
+            yield parse_scene(data, f"{path}:{lineno}")
 
 
 def load_scenes(path: str | Path) -> list[Scene]:

@@ -116,6 +116,10 @@ def test_retries_carry_the_failure_note_and_are_kept_apart(scene_file, tmp_path)
     entry = metrics["by_split"]["all"]
     assert entry["parse_pct"] == 0.0 and entry["parse_pct_retries"] == 100.0
     assert metrics["retries_used"]
+    # The plot command draws unparsed answers as panels that say so.
+    fig = tmp_path / "unparsed.png"
+    assert main(["plot", f"plans={tmp_path / 's' / 'scenes.jsonl'}", f"out={fig}"]) == 0
+    assert fig.exists()
 
 
 def test_llm_policy_tiny_model_answers_every_scene_in_order(scene_file):

@@ -55,7 +55,8 @@ def test_metrics_grouped_by_split_and_ood_column():
     table = markdown_table({"p": m})
     row = next(line for line in table.splitlines() if line.startswith("| p "))
     cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells[2] == "50.0" and cells[7] == "66.7"  # ID success, OOD success
+    assert cells[1] == "2/3"  # scenes per split
+    assert cells[3] == "50.0" and cells[8] == "66.7"  # ID success, OOD success
 
 
 def test_retries_reported_apart_from_single_shot():

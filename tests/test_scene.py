@@ -7,7 +7,14 @@ import json
 
 import pytest
 
-from geomjax.scene import SceneError, load_scene, load_scenes, parse_scene, save_scenes
+from geomjax.scene import (
+    SceneError,
+    iter_scenes,
+    load_scene,
+    load_scenes,
+    parse_scene,
+    save_scenes,
+)
 
 GOOD = {
     "id": "id-000017", "split": "id",
@@ -86,3 +93,18 @@ def test_missing_file_and_single_json(tmp_path):
     one = tmp_path / "one.json"
     one.write_text(json.dumps(GOOD, indent=2))
     assert load_scene(one).id == "id-000017"
+
+
+def test_iter_scenes_reads_records_that_wrap_a_scene(tmp_path):
+    """demos / eval files hold {"scene": {...}, ...} records; they are scene files too."""
+    scene = parse_scene(GOOD)
+    path = tmp_path / "demos.jsonl"
+    path.write_text(json.dumps({"scene": scene.model_dump(mode="json"), "waypoints": []}) + "\n"
+                    + scene.to_json() + "\n")
+    assert [s.id for s in iter_scenes(path)] == [scene.id, scene.id]
+    bad = tmp_path / "bad.jsonl"
+    broken = scene.model_dump(mode="json")
+    del broken["goal"]
+    bad.write_text(json.dumps({"scene": broken}) + "\n")
+    with pytest.raises(SceneError, match="bad.jsonl:1: .*scene.goal"):
+        list(iter_scenes(bad))

@@ -259,17 +259,13 @@ def write_table(root: Path) -> Path:
 
 def load_eval_scenes(path: str | os.PathLike, limit: int | None) -> list[Scene]:
     """Scenes of an evaluation file: scene lines, or demos records ``{"scene": ...}``."""
-    from geomjax.scene import iter_jsonl, parse_scene
+    from geomjax.scene import iter_scenes
 
     scenes = []
-    for lineno, data in iter_jsonl(path):
+    for scene in iter_scenes(path):
         if limit is not None and len(scenes) >= limit:
             break
-        where = f"{path}:{lineno}"
-        if isinstance(data, dict) and isinstance(data.get("scene"), dict):
-            scenes.append(parse_scene(data["scene"], where, "scene."))
-        else:
-            scenes.append(parse_scene(data, where))
+        scenes.append(scene)
     if not scenes:
         raise UsageError(f"scenes={path}: the file holds no scenes")
     ids = [s.id for s in scenes]

@@ -94,7 +94,7 @@ def _fmt(value: float | None, digits: int = 1) -> str:
     return "—" if value is None else f"{value:.{digits}f}"
 
 
-TABLE_HEADER = ("| Policy | Parse % | Success % | C1 fail % | C2 fail % | C3 fail % | C4 fail % "
+TABLE_HEADER = ("| Policy | Scenes (ID/OOD) | Parse % | Success % | C1 fail % | C2 fail % | C3 fail % | C4 fail % "
                 "| OOD Success % | Avg. reward | s / scene |")
 
 
@@ -110,7 +110,9 @@ def table_row(policy: str, metrics: Mapping, suffix: str = "") -> str:
 
     reward = (f"{_fmt(g(every, 'reward_mean'), 3)} ± {_fmt(g(every, 'reward_std'), 3)}"
               if g(every, "reward_mean") is not None else "—")
-    return (f"| {policy} | {_fmt(g(main, 'parse_pct'))} | {_fmt(g(main, 'success_pct'))} "
+    n_id = groups["id"]["n"] if "id" in groups else every["n"]
+    n_ood = ood["n"] if ood is not None else 0
+    return (f"| {policy} | {n_id}/{n_ood} | {_fmt(g(main, 'parse_pct'))} | {_fmt(g(main, 'success_pct'))} "
             f"| {_fmt(g(main, 'c1_pct'))} | {_fmt(g(main, 'c2_pct'))} | {_fmt(g(main, 'c3_pct'))} "
             f"| {_fmt(g(main, 'c4_pct'))} | {_fmt(g(ood, 'success_pct'))} | {reward} "
             f"| {_fmt(every.get('seconds_per_scene'), 3)} |")
@@ -118,7 +120,7 @@ def table_row(policy: str, metrics: Mapping, suffix: str = "") -> str:
 
 def markdown_table(rows: Mapping[str, Mapping]) -> str:
     """The whole table: one row per policy, plus a ``+ retries`` row where retries ran."""
-    lines = [TABLE_HEADER, "|" + "---|" * 10]
+    lines = [TABLE_HEADER, "|" + "---|" * 11]
     for policy, metrics in rows.items():
         lines.append(table_row(policy, metrics))
         if metrics.get("retries_used"):
