@@ -116,6 +116,8 @@ class Scorer:
         """The failure note of an attempt, as failure-driven SFT writes it."""
         from trainer.prompts import failure_note
 
+        if self.prompts is not None:  # the configured note texts (prompt.notes)
+            failure_note = self.prompts.failure_note  # noqa: N806
         n = self.expected_rows(scene)
         if att.get("answer") is not None and not att.get("parse_ok"):
             return failure_note(parse_reason=att.get("parse_reason") or "unparsed")

@@ -43,7 +43,10 @@ def cmd_eval(overrides: Sequence[str]) -> None:
     if "/" in label or label in ("", ".", ".."):
         raise UsageError(f"eval.label={label!r}: must be a plain folder name")
     root = Path(cfg.out)
-    scorer = Scorer(kcfg, densifier, tolerant=settings.tolerant_parse)
+    from trainer.prompts import PromptBuilder
+
+    scorer = Scorer(kcfg, densifier, PromptBuilder(plain.get("prompt")),
+                    tolerant=settings.tolerant_parse)
     metrics = evaluate(policy, scenes, root / label, scorer, settings,
                        progress=sys.stderr.isatty())
     table = write_table(root)
