@@ -27,6 +27,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from geomjax.batch import SceneArrays, bucket_pow2, bucket_size, pack_batch
+from geomjax.config import config_from_mapping
 from geomjax.kernels import VIOLATIONS, KernelConfig, verify
 from geomjax.lattice import LatticeConfig, LatticeTooLarge, SceneLattice, wrap
 from geomjax.scene import Scene
@@ -78,30 +79,7 @@ class DensifyConfig:
     @classmethod
     def from_cfg(cls, cfg: Mapping | None) -> DensifyConfig:
         """From a mapping (a Hydra ``densify`` group); unknown keys are an error naming them."""
-        if cfg is None:
-            return cls()
-        data = dict(cfg.items()) if hasattr(cfg, "items") else dict(cfg)
-        known = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(data) - set(known))
-        if unknown:
-            raise ValueError(f"densify.{unknown[0]}: unknown setting (known: {', '.join(sorted(known))})")
-        typed = {}
-        for name, value in data.items():
-            kind = type(known[name].default)
-            try:
-                if kind is bool:
-                    if not isinstance(value, bool):
-                        raise TypeError
-                    typed[name] = value
-                elif kind is int:
-                    if isinstance(value, bool) or float(value) != int(value):
-                        raise TypeError
-                    typed[name] = int(value)
-                else:
-                    typed[name] = kind(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"densify.{name}: expected {kind.__name__}, got {value!r}") from None
-        return cls(**typed)
+        return config_from_mapping(cls, cfg, "densify")
 
     def lattice(self) -> LatticeConfig:
         names = {f.name for f in fields(LatticeConfig)}

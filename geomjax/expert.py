@@ -15,10 +15,11 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from geomjax.config import config_from_mapping
 from geomjax.densify import DenseTrajectory, Densifier, verify_dense
 from geomjax.scene import Scene
 
@@ -61,30 +62,7 @@ class ExpertConfig:
     @classmethod
     def from_cfg(cls, cfg: Mapping | None) -> ExpertConfig:
         """From a mapping (the Hydra ``expert`` group); unknown keys name themselves."""
-        if cfg is None:
-            return cls()
-        data = dict(cfg.items())
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"expert.{unknown[0]}: unknown setting (known: {', '.join(sorted(known))})")
-        typed = {}
-        for name, value in data.items():
-            default = getattr(cls, name)
-            try:
-                if isinstance(default, tuple):
-                    if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
-                        raise TypeError
-                    typed[name] = tuple(float(v) for v in value)
-                elif isinstance(default, int):
-                    if isinstance(value, bool) or float(value) != int(value):
-                        raise TypeError
-                    typed[name] = int(value)
-                else:
-                    typed[name] = type(default)(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"expert.{name}: bad value {value!r}") from None
-        return cls(**typed)
+        return config_from_mapping(cls, cfg, "expert")
 
 
 @dataclass(frozen=True, eq=False)

@@ -263,73 +263,8 @@ def _vertex_pair_terms(gx, gy, gphi, verts, rect):
 def _edge_terms(gx, gy, gphi, verts, rect):
     """Polygon edges against the rectangle (Liang-Barsky, closed), one pair per lane.
 
-    Layout: the K pairs are the last (vector) axis everywhere: poses (S+1, K), verts
-    (2, N, K), rect (4, K). Per-pair values strided along K measured 4x slower. Returns (hit, cost) of shape (S+1, K):
-    an edge meets the rectangle; sum of (edge length inside)^2.
-    """
-    vx, vy, _, ex, ey, elen = _edge_data(verts)
-    a0, a1, b0, b1 = rect[0], rect[1], rect[2], rect[3]
-    cos, sin = jnp.cos(gphi), jnp.sin(gphi)
-    tiny = jnp.asarray(jnp.finfo(gx.dtype).tiny, gx.dtype)
-    hit = jnp.zeros(gx.shape, bool)
-    cost = jnp.zeros_like(gx)
-    for n in range(len(ex)):
-        px = cos * vx[n] - sin * vy[n] + gx
-        py = sin * vx[n] + cos * vy[n] + gy
-        # An axis-parallel world edge gets a tiny stand-in direction: its slab parameters
-        # then go to +-huge, which reads as "inside the whole slab" or "nowhere", exactly
-        # the parallel case of the closed slab test.
-        wdx = cos * ex[n] - sin * ey[n]
-        wdy = sin * ex[n] + cos * ey[n]
-        inv_dx = 1.0 / jnp.where(wdx == 0, tiny, wdx)
-        inv_dy = 1.0 / jnp.where(wdy == 0, tiny, wdy)
-        ta, tb = (a0 - px) * inv_dx, (a1 - px) * inv_dx
-        sa, sb = (b0 - py) * inv_dy, (b1 - py) * inv_dy
-        lo = jnp.maximum(jnp.maximum(jnp.minimum(ta, tb), jnp.minimum(sa, sb)), 0.0)
-        hi = jnp.minimum(jnp.minimum(jnp.maximum(ta, tb), jnp.maximum(sa, sb)), 1.0)
-        hit = hit | (lo <= hi)
-        inside_len = _relu(hi - lo) * elen[n]
-        cost = cost + inside_len * inside_len
-    return hit, cost
-
-
-@partial(jax.jit, static_argnames=("corner",))
-def _corner_terms(gx, gy, gphi, verts, rect, *, corner: int):
-    """One rectangle corner against the polygon: inside (crossing number) and its cost.
-
-    Works in the body frame (the corner moves, the polygon's edge data is per pair), with
-    the layout of :func:`_edge_terms`. Cost: (distance to the polygon boundary)^2 where
-    the corner is inside.
-    """
-    vx, vy, nxt, ex, ey, elen = _edge_data(verts)
-    cx = rect[0] if corner in (0, 3) else rect[1]
-    cy = rect[2] if corner in (0, 2) else rect[3]
-    cos, sin = jnp.cos(gphi), jnp.sin(gphi)
-    rx, ry = cx - gx, cy - gy
-    ux = cos * rx + sin * ry
-    uy = cos * ry - sin * rx
-    crossing = jnp.zeros(gx.shape, bool)
-    dist2 = jnp.full(gx.shape, jnp.inf, gx.dtype)
-    for n in range(len(ex)):
-        inv_l2 = jnp.where(elen[n] > 0, 1.0 / jnp.where(elen[n] > 0, elen[n] ** 2, 1.0), 0.0)
-        # Crossing-number slope dx/dy; unused (0) where the edge is horizontal.
-        slope = jnp.where(ey[n] != 0, ex[n] / jnp.where(ey[n] != 0, ey[n], 1.0), 0.0)
-        straddles = (vy[n] > uy) != (vy[nxt[n]] > uy)
-        crossing = crossing ^ (straddles & (ux < vx[n] + (uy - vy[n]) * slope))
-        wx, wy = ux - vx[n], uy - vy[n]
-        t = jnp.clip((wx * ex[n] + wy * ey[n]) * inv_l2, 0.0, 1.0)
-        qx, qy = wx - t * ex[n], wy - t * ey[n]
-        dist2 = jnp.minimum(dist2, qx * qx + qy * qy)
-    return crossing, jnp.where(crossing, dist2, 0.0)
-
-
-@jax.jit
-def _edge_terms(gx, gy, gphi, verts, rect):
-    """Polygon edges against the rectangle (Liang-Barsky, closed), one pair per lane.
-
-    Layout: the K pairs are the last (vector) axis everywhere: poses (S+1, K), verts
-    (2, N, K), rect (4, K). Per-pair values strided along K measured 4x slower. Returns (hit, cost) of shape (S+1, K):
-    an edge meets the rectangle; sum of (edge length inside)^2.
+    Layout as every pair program (see above). Returns (hit, cost) of shape (S+1, K): an
+    edge meets the rectangle; sum of (edge length inside)^2.
     """
     vx, vy, _, ex, ey, elen = _edge_data(verts)
     a0, a1, b0, b1 = rect[0], rect[1], rect[2], rect[3]

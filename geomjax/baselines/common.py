@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -81,44 +81,9 @@ def config_from_mapping(cls, cfg: Mapping | None, group: str = "baselines"):
     Unknown keys and values of the wrong type raise PlannerConfigError naming the field,
     so a typo in a YAML file or an override never passes silently.
     """
-    if cfg is None:
-        return cls()
-    data = dict(cfg.items())
-    known = {f.name: f for f in fields(cls)}
-    unknown = sorted(set(data) - set(known))
-    if unknown:
-        raise PlannerConfigError(
-            f"{group}.{unknown[0]}: unknown setting (known: {', '.join(sorted(known))})")
-    typed = {}
-    for name, value in data.items():
-        default = getattr(cls, name)
-        try:
-            if isinstance(default, bool):
-                if not isinstance(value, bool):
-                    raise TypeError
-                typed[name] = value
-            elif isinstance(default, tuple):
-                if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
-                    raise TypeError
-                typed[name] = tuple(float(v) for v in value)
-            elif isinstance(default, int):
-                if isinstance(value, bool) or float(value) != int(value):
-                    raise TypeError
-                typed[name] = int(value)
-            elif isinstance(default, float):
-                if isinstance(value, bool):
-                    raise TypeError
-                typed[name] = float(value)
-            elif default is None:
-                typed[name] = None if value is None else float(value)
-            else:
-                typed[name] = type(default)(value)
-        except (TypeError, ValueError):
-            raise PlannerConfigError(f"{group}.{name}: bad value {value!r}") from None
-    try:
-        return cls(**typed)
-    except ValueError as err:
-        raise PlannerConfigError(str(err)) from None
+    from geomjax.config import config_from_mapping as _typed
+
+    return _typed(cls, cfg, group, PlannerConfigError)
 
 
 def check_settings(group: str, checks: Mapping[str, bool], values) -> None:
