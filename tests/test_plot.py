@@ -55,7 +55,7 @@ class StraightDensifier:
 
     def densify(self, scene, waypoints):
         poses = [np.asarray(scene.start), *np.asarray(waypoints).reshape(-1, 3), np.asarray(scene.goal)]
-        states, segment = [poses[0]], [1]
+        states, segment = [poses[0]], [0]  # the start belongs to "segment 0" (DESIGN.md)
         for j in range(len(poses) - 1):
             part = line(poses[j], poses[j + 1])[1:]
             states.extend(part)

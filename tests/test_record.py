@@ -55,7 +55,7 @@ class StraightDensifier:
 
     def densify(self, scene, waypoints):
         poses = [np.asarray(scene.start), *np.asarray(waypoints).reshape(-1, 3), np.asarray(scene.goal)]
-        states, segment = [poses[0]], [1]
+        states, segment = [poses[0]], [0]  # the start belongs to "segment 0" (DESIGN.md)
         for j in range(len(poses) - 1):
             n = max(1, math.ceil(np.linalg.norm(poses[j + 1][:2] - poses[j][:2]) / 0.2))
             part = poses[j] + np.linspace(0, 1, n + 1)[1:, None] * (poses[j + 1] - poses[j])
