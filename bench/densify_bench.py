@@ -36,8 +36,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+for _path in (ROOT, ROOT / "bench"):
+    if str(_path) not in sys.path:
+        sys.path.insert(0, str(_path))
 
 from omegaconf import OmegaConf  # noqa: E402
 
@@ -49,33 +50,7 @@ CONF = ROOT / "conf"
 SEEDS = {"warmup": 9000, "id": 9001, "ood": 9002, "jitter": 9003}
 
 
-class CpuMonitor:
-    """Share of the machine's CPU used by other processes while a section ran (0 = quiet)."""
-
-    def __init__(self) -> None:
-        self.ok = os.path.exists("/proc/stat")
-        self.hz = os.sysconf("SC_CLK_TCK") if self.ok else 100
-        self.n = os.cpu_count() or 1
-
-    def _busy(self) -> float:
-        with open("/proc/stat") as f:
-            v = [int(x) for x in f.readline().split()[1:]]
-        return (v[0] + v[1] + v[2] + v[5] + v[6] + (v[7] if len(v) > 7 else 0)) / self.hz
-
-    def start(self):
-        if not self.ok:
-            return None
-        t = os.times()
-        return time.perf_counter(), self._busy(), t.user + t.system
-
-    def stop(self, snap) -> float | None:
-        if snap is None:
-            return None
-        t = os.times()
-        wall = time.perf_counter() - snap[0]
-        other = (self._busy() - snap[1]) - (t.user + t.system - snap[2])
-        return round(max(0.0, other) / max(wall * self.n, 1e-9), 3)
-
+from cpu_monitor import CpuMonitor  # noqa: E402
 
 CPU = CpuMonitor()
 

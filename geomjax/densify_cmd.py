@@ -15,20 +15,14 @@ import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from geomjax.scene import Scene, SceneError, iter_jsonl, parse_scene
+from geomjax.scene import Scene, SceneError
 
 
 def iter_waypoint_cases(path: str | Path) -> Iterator[tuple[int, Scene, list]]:
     """(line, scene, waypoints (n, 3)) per line; SceneError names file:line:field."""
-    from geomjax.verifier import parse_waypoints
+    from geomjax.verifier import iter_scene_records, parse_waypoints
 
-    for lineno, record in iter_jsonl(path):
-        where = f"{path}:{lineno}"
-        if not isinstance(record, dict):
-            raise SceneError(f"{where}: each line must be a JSON object")
-        if "scene" not in record:
-            raise SceneError(f"{where}: missing field 'scene'")
-        scene = parse_scene(record["scene"], where, prefix="scene.")
+    for lineno, where, record, scene in iter_scene_records(path):
         if "waypoints" not in record:
             raise SceneError(f"{where}: missing field 'waypoints' (a list of [x, y, phi])")
         yield lineno, scene, parse_waypoints(record["waypoints"], where)

@@ -122,6 +122,20 @@ def parse_waypoints(value: object, where: str, field: str = "waypoints") -> np.n
     return parse_states(value, where, field)
 
 
+def iter_scene_records(path: str | Path) -> Iterator[tuple[int, str, dict, Scene]]:
+    """(line, "file:line", record, scene) per line of a ``{"scene": ..., ...}`` JSONL file.
+
+    The shared front of ``verify`` and ``densify`` inputs; SceneError names file:line:field.
+    """
+    for lineno, record in iter_jsonl(path):
+        where = f"{path}:{lineno}"
+        if not isinstance(record, dict):
+            raise SceneError(f"{where}: each line must be a JSON object")
+        if "scene" not in record:
+            raise SceneError(f"{where}: missing field 'scene'")
+        yield lineno, where, record, parse_scene(record["scene"], where, prefix="scene.")
+
+
 def iter_cases(path: str | Path, densifier_factory=None) -> Iterator[tuple[int, dict, Case]]:
     """(line, raw record, case) per input line of a verify JSONL file; errors name the line.
 
@@ -130,13 +144,7 @@ def iter_cases(path: str | Path, densifier_factory=None) -> Iterator[tuple[int, 
     default Densifier when no factory is given).
     """
     densifier = None
-    for lineno, record in iter_jsonl(path):
-        where = f"{path}:{lineno}"
-        if not isinstance(record, dict):
-            raise SceneError(f"{where}: each line must be a JSON object")
-        if "scene" not in record:
-            raise SceneError(f"{where}: missing field 'scene'")
-        scene = parse_scene(record["scene"], where, prefix="scene.")
+    for lineno, where, record, scene in iter_scene_records(path):
         if "states" in record:
             states = parse_states(record["states"], where)
         elif "waypoints" in record:
