@@ -205,7 +205,7 @@ def format_table(res: dict) -> str:
 def run_benchmark(quick: bool = False, out: str | os.PathLike | None = None,
                   n_id: int | None = None, n_ood: int | None = None,
                   n_plans: int | None = None, jax_cache: str | None = None) -> dict:
-    from geomjax.demos import resolve_cache_dir, use_compilation_cache
+    from geomjax.datasets import resolve_cache_dir, use_compilation_cache
 
     use_compilation_cache(resolve_cache_dir(jax_cache))
     t_all = time.perf_counter()

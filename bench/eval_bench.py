@@ -27,7 +27,7 @@ POLICIES = ("expert", "astar_full", "prm_subgoal", "rrtconnect", "straight")
 
 
 def _scenes(n_id: int, n_ood: int, seed: int):
-    from geomjax.cli import compose, scene_ranges
+    from geomjax.compose import compose, scene_ranges
     from geomjax.generator import generate_scenes, load_ranges
 
     objects = compose("scenes_cmd", []).objects
@@ -40,7 +40,7 @@ def _scenes(n_id: int, n_ood: int, seed: int):
 def _policy_cfg(name: str):
     from omegaconf import OmegaConf
 
-    from geomjax.cli import compose
+    from geomjax.compose import compose
 
     cfg = OmegaConf.to_container(compose("eval_cmd", [f"policy={name}"]), resolve=True)
     return cfg, {"expert": cfg.get("expert"), "planner": cfg["policy"].get("planner"),

@@ -51,14 +51,14 @@ from trainer.prompts import PromptBuilder  # noqa: E402
 
 def scene_prompt():
     """The benchmark's scene (first 3-opening ID scene of seed 0) and its messages."""
-    from geomjax.cli import CONF_DIR
+    from geomjax.compose import conf_dir
     from geomjax.generator import generate_scenes, load_ranges
 
-    ranges = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "scene_ranges" / "id.yaml"))
-    objects = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "objects" / "default.yaml"))
+    ranges = OmegaConf.to_container(OmegaConf.load(conf_dir() / "scene_ranges" / "id.yaml"))
+    objects = OmegaConf.to_container(OmegaConf.load(conf_dir() / "objects" / "default.yaml"))
     scene = next(s for s in generate_scenes(load_ranges(ranges), objects, 20, 0)
                  if len(s.openings) == 3)
-    builder = PromptBuilder(OmegaConf.to_container(OmegaConf.load(CONF_DIR / "prompt" / "default.yaml")))
+    builder = PromptBuilder(OmegaConf.to_container(OmegaConf.load(conf_dir() / "prompt" / "default.yaml")))
     return scene, builder, builder.messages(scene)
 
 

@@ -31,7 +31,7 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from geomjax.baselines import make_planner
-from geomjax.cli import CONF_DIR, compose, scene_ranges
+from geomjax.compose import compose, conf_dir, scene_ranges
 from geomjax.generator import generate_scenes, load_ranges
 from geomjax.verifier import Case, Verifier
 
@@ -39,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def planner_config(name: str) -> dict:
-    return OmegaConf.to_container(OmegaConf.load(CONF_DIR / "baselines" / f"{name}.yaml"))
+    return OmegaConf.to_container(OmegaConf.load(conf_dir() / "baselines" / f"{name}.yaml"))
 
 
 def run(planners: list[str], n: int, out: Path | None) -> dict:

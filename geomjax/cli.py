@@ -1,8 +1,16 @@
 """The ``narrowpass`` console script: ``narrowpass <command> [key=value ...]``.
 
-Each command composes its Hydra config (conf/<command>_cmd.yaml) with the overrides on
-the command line. User mistakes (a bad file, a bad field, a bad override) end in one
-line on stderr naming the problem and exit status 2, never a stack trace.
+Only dispatch lives here: each command is a function ``cmd_<name>(overrides)`` in its
+own ``*_cmd.py`` module, loaded lazily so that ``narrowpass --help`` and the light
+commands never import torch or Ray. The library never imports this module.
+
+Every command also answers, as Hydra apps do:
+
+* ``narrowpass CMD --help``: what it does, then its config keys with their comments;
+* ``narrowpass CMD [overrides] --cfg job``: the composed config, resolved, as YAML.
+
+User mistakes (a bad file, field or override) end in one line on stderr naming the
+problem and exit status 2, never a stack trace.
 """
 
 from __future__ import annotations
@@ -10,117 +18,30 @@ from __future__ import annotations
 import os
 import sys
 from collections.abc import Callable, Sequence
-from pathlib import Path
 
-CONF_DIR = Path(os.environ.get("NARROWPASS_CONF", Path(__file__).resolve().parents[1] / "conf"))
+from geomjax.errors import UsageError, UserError
 
-
-class UserError(Exception):
-    """Base of every error that is the user's mistake: printed as one line, exit 2.
-
-    Modules raise a subclass (or :class:`UsageError`) for bad files, fields and
-    overrides; anything else is a bug and keeps its traceback.
-    """
-
-
-class UsageError(UserError):
-    """A mistake in how the command was called."""
-
-
-def compose(config_name: str, overrides: Sequence[str]):
-    """Compose conf/<config_name>.yaml with Hydra overrides (no working-dir change)."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-    from hydra.errors import HydraException
-    from omegaconf import OmegaConf
-    from omegaconf.errors import OmegaConfBaseException
-
-    try:
-        with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
-            cfg = hydra_compose(config_name=config_name, overrides=list(overrides))
-        OmegaConf.resolve(cfg)
-        missing = sorted(OmegaConf.missing_keys(cfg))
-    except (HydraException, OmegaConfBaseException) as err:
-        raise UsageError("config: " + " ".join(str(err).split())) from None
-    if missing:
-        raise UsageError(f"missing required setting(s): {', '.join(f'{k}=...' for k in missing)}")
-    return cfg
-
-
-def scene_ranges(split: str, overrides: Sequence[str] = ()):
-    """The generator ranges of ``split`` (conf/scene_ranges/<split>.yaml) as a config.
-
-    The group is not called ``scenes`` because ``scenes=FILE.jsonl`` is every other
-    command's scene-file setting, and Hydra would read it as a group choice.
-    """
-    if not (CONF_DIR / "scene_ranges" / f"{split}.yaml").exists():
-        raise UsageError(f"split={split}: no conf/scene_ranges/{split}.yaml (use id or ood)")
-    return compose("scenes_cmd", [f"scene_ranges={split}", *overrides]).scene_ranges
-
-
-def cmd_scenes(overrides: Sequence[str]) -> None:
-    """Generate a scene set: split=id|ood n=... seed=... out=FILE.jsonl."""
-    from geomjax.generator import generate_scenes, load_ranges
-    from geomjax.scene import save_scenes
-
-    overrides = list(overrides)
-    split = next((o.split("=", 1)[1] for o in overrides if o.startswith("split=")), None)
-    if split is not None and not any(o.startswith("scene_ranges=") for o in overrides):
-        if not (CONF_DIR / "scene_ranges" / f"{split}.yaml").exists():
-            raise UsageError(f"split={split}: no conf/scene_ranges/{split}.yaml (use id or ood)")
-        overrides.append(f"scene_ranges={split}")
-    cfg = compose("scenes_cmd", overrides)
-    ranges = load_ranges(cfg.scene_ranges)
-    n = int(cfg.n)
-    if n < 0:
-        raise UsageError(f"n={n}: must be >= 0")
-    from tqdm import tqdm
-
-    scenes = tqdm(generate_scenes(ranges, cfg.objects, n, int(cfg.seed)), total=n,
-                  desc=f"scenes {ranges.split}", unit="scene", disable=n < 50)
-    count = save_scenes(scenes, cfg.out)
-    print(f"wrote {count} {ranges.split} scenes to {cfg.out}")
-
-
-def cmd_verify(overrides: Sequence[str]) -> None:
-    """Verify trajectories: input=cases.jsonl output=verdicts.jsonl [verifier.*, reward.*]."""
-    from geomjax.verifier import Verifier, kernel_config, verify_file
-
-    cfg = compose("verify_cmd", overrides)
-    try:
-        kcfg = kernel_config(cfg.verifier, cfg.reward)
-        verifier = Verifier(kcfg, dtype=str(cfg.verifier.dtype))
-    except ValueError as err:
-        raise UsageError(str(err)) from None
-    batch = int(cfg.verifier.batch_size)
-    if batch < 1:
-        raise UsageError(f"verifier.batch_size={batch}: must be >= 1")
-    count = verify_file(cfg.input, cfg.output, verifier, batch_size=batch,
-                        progress=sys.stderr.isatty())
-    print(f"wrote {count} verdicts to {cfg.output}")
-
-
-def cmd_demo(overrides: Sequence[str]) -> None:
-    """Run the reduced-scale demo: data sets, Table-1 evaluation, figures."""
-    from geomjax.demo import run_demo
-
-    run_demo(compose("demo_cmd", overrides))
-
-
-# name -> (where the function lives, one-line summary). Commands load lazily so that
-# `narrowpass --help` and the light commands never import torch or Ray. A module named
+# name -> (where the function lives, its config file, one-line summary). A module named
 # here that does not exist yet makes its command report "not available", nothing else.
-COMMANDS: dict[str, tuple[str, str]] = {
-    "scenes": ("geomjax.cli:cmd_scenes", "generate a scene set: split=id|ood n= seed= out="),
-    "verify": ("geomjax.cli:cmd_verify", "verify trajectories: input=cases.jsonl output=verdicts.jsonl"),
-    "densify": ("geomjax.densify_cmd:cmd_densify", "densify waypoints: input=cases.jsonl output=dense.jsonl"),
-    "demos": ("geomjax.demos:cmd_demos", "expert demonstrations and evaluation sets: out=DIR"),
-    "plot": ("geomjax.plot_cmd:cmd_plot", "draw scenes and plans: scenes=FILE.jsonl out=FIG.png"),
-    "record": ("geomjax.record:cmd_record", "record waypoints with the keyboard GUI: scenes=FILE.jsonl"),
-    "eval": ("trainer.evaluate_cmd:cmd_eval", "evaluate a policy: policy=... scenes=FILE.jsonl out=DIR"),
-    "sft": ("trainer.sft_cmd:cmd_sft", "failure-driven LoRA SFT"),
-    "grpo": ("trainer.grpo_cmd:cmd_grpo", "GRPO on the SFT LoRA adapters"),
-    "demo": ("geomjax.cli:cmd_demo", "the main job at reduced scale on the CPU"),
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "scenes": ("geomjax.scenes_cmd:cmd_scenes", "scenes_cmd",
+               "generate a scene set: split=id|ood n= seed= out="),
+    "verify": ("geomjax.verify_cmd:cmd_verify", "verify_cmd",
+               "verify trajectories: input=cases.jsonl output=verdicts.jsonl"),
+    "densify": ("geomjax.densify_cmd:cmd_densify", "densify_cmd",
+                "densify waypoints: input=cases.jsonl output=dense.jsonl"),
+    "demos": ("geomjax.demos_cmd:cmd_demos", "demos_cmd",
+              "expert demonstrations and evaluation sets: out=DIR"),
+    "plot": ("geomjax.plot_cmd:cmd_plot", "plot_cmd",
+             "draw scenes and plans: scenes=FILE.jsonl out=FIG.png"),
+    "record": ("geomjax.record_cmd:cmd_record", "record_cmd",
+               "record waypoints with the keyboard GUI: scenes=FILE.jsonl"),
+    "eval": ("trainer.eval_cmd:cmd_eval", "eval_cmd",
+             "evaluate a policy: policy=... scenes=FILE.jsonl out=DIR"),
+    "sft": ("trainer.sft_cmd:cmd_sft", "sft_cmd", "failure-driven LoRA SFT"),
+    "grpo": ("trainer.grpo_cmd:cmd_grpo", "grpo_cmd", "GRPO on the SFT LoRA adapters"),
+    "demo": ("trainer.pipeline_cmd:cmd_demo", "demo_cmd",
+             "the main job at reduced scale on the CPU"),
 }
 
 
@@ -139,7 +60,7 @@ def expand_sweeps(overrides: Sequence[str]) -> list[list[str]]:
     try:
         parsed = OverridesParser.create().parse_overrides(list(overrides))
     except HydraException as err:
-        raise UsageError(f"override: {err}") from None
+        raise UsageError(f"override: {' '.join(str(err).split())}") from None
     axes = []
     for item in parsed:
         if item.is_sweep_override():
@@ -167,16 +88,70 @@ def resolve(name: str) -> Callable[[Sequence[str]], None]:
 
 
 def usage() -> str:
-    lines = ["usage: narrowpass <command> [key=value ...]", "", "commands:"]
-    for name, (_, summary) in COMMANDS.items():
+    lines = ["usage: narrowpass <command> [key=value ...] [-m] [--help] [--cfg job]", "",
+             "commands:"]
+    for name, (_, _, summary) in COMMANDS.items():
         lines.append(f"  {name:8s} {summary}")
+    lines += ["", "narrowpass <command> --help lists the command's settings and their comments."]
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    from geomjax.generator import GeneratorConfigError
-    from geomjax.scene import SceneError
+def command_help(name: str) -> str:
+    """The command's summary, then its config file and every group it selects, with comments.
 
+    Read from the YAML text itself, so the comments (the documentation of each key) show.
+    """
+    import re
+
+    from geomjax.compose import conf_path
+
+    _, config_name, summary = COMMANDS[name]
+    path = conf_path(f"{config_name}.yaml")
+    if not path.exists():
+        return f"narrowpass {name}: {summary}\n(no config)"
+    text = path.read_text()
+    out = [f"narrowpass {name}: {summary}", "",
+           f"Settings (key=value overrides; -m key=a,b sweeps). conf/{config_name}.yaml:", "",
+           text.rstrip()]
+    for group, option in re.findall(r"^\s*-\s*([\w/]+)\s*:\s*([\w.-]+)", text, flags=re.M):
+        group_file = conf_path(group, f"{option}.yaml")
+        if group_file.exists():
+            others = sorted(p.stem for p in conf_path(group).glob("*.yaml"))
+            body = "\n".join("  " + line for line in group_file.read_text().rstrip().splitlines())
+            out += ["", f"{group}: {option}  (choices: {', '.join(others)}; keys as {group}.KEY=...)",
+                    body]
+    return "\n".join(out)
+
+
+def print_config(name: str, overrides: Sequence[str]) -> None:
+    """``--cfg job``: the composed, resolved config as YAML."""
+    from omegaconf import OmegaConf
+
+    from geomjax.compose import compose
+
+    print(OmegaConf.to_yaml(compose(COMMANDS[name][1], overrides)), end="")
+
+
+def _split_cfg_flag(overrides: list[str]) -> tuple[list[str], bool]:
+    """Remove ``--cfg job`` (or ``--cfg=job`` / ``-c job``) from the overrides."""
+    out, show = [], False
+    i = 0
+    while i < len(overrides):
+        item = overrides[i]
+        if item in ("--cfg", "-c"):
+            if i + 1 >= len(overrides) or overrides[i + 1] not in ("job", "all"):
+                raise UsageError("--cfg takes 'job' (the composed config)")
+            show, i = True, i + 2
+            continue
+        if item in ("--cfg=job", "--cfg=all"):
+            show = True
+        else:
+            out.append(item)
+        i += 1
+    return out, show
+
+
+def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(usage())
@@ -186,16 +161,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"narrowpass: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
         return 2
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    multirun = any(o in ("-m", "--multirun") for o in overrides)
-    overrides = [o for o in overrides if o not in ("-m", "--multirun")]
     try:
-        command = resolve(name)
+        if any(o in ("-h", "--help") for o in overrides):
+            print(command_help(name))
+            return 0
+        overrides, show_cfg = _split_cfg_flag(overrides)
+        multirun = any(o in ("-m", "--multirun") for o in overrides)
+        overrides = [o for o in overrides if o not in ("-m", "--multirun")]
         runs = expand_sweeps(overrides) if multirun else [overrides]
+        if show_cfg:
+            for run in runs:
+                print_config(name, run)
+            return 0
+        command = resolve(name)
         for k, run in enumerate(runs):
             if multirun:
                 print(f"[{k + 1}/{len(runs)}] narrowpass {name} {' '.join(run)}", flush=True)
             command(run)
-    except (UserError, SceneError, GeneratorConfigError) as err:
+    except UserError as err:
         print(f"narrowpass {name}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

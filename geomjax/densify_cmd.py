@@ -59,8 +59,9 @@ def densify_file(input_path: str | Path, output_path: str | Path, densifier,
 
 def cmd_densify(overrides: Sequence[str]) -> None:
     """Densify waypoints: input=cases.jsonl output=dense.jsonl [densify.*, verifier.*]."""
-    from geomjax.cli import UsageError, compose
+    from geomjax.compose import compose
     from geomjax.densify import Densifier, DensifyConfig
+    from geomjax.errors import UsageError
     from geomjax.verifier import kernel_config
 
     cfg = compose("densify_cmd", overrides)

@@ -17,13 +17,14 @@ from collections.abc import Iterator, Mapping, Sequence
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from geomjax.errors import UserError
 from geomjax.scene import Scene, _segments_intersect, footprint, format_validation_error
 from geomjax.shapes import BUILDERS, build_shape, extents
 
 Interval = tuple[float, float]
 
 
-class GeneratorConfigError(ValueError):
+class GeneratorConfigError(UserError, ValueError):
     """The scene ranges cannot be used; the message names the field."""
 
 

@@ -23,7 +23,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Polygon as PolygonPatch
 from matplotlib.patches import Rectangle
 
-from geomjax.cli import UserError
+from geomjax.errors import UserError
 from geomjax.scene import Scene, footprint
 
 FIGURE_SUFFIXES = (".png", ".pdf")

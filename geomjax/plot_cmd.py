@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from geomjax.cli import UsageError, compose
+from geomjax.compose import compose
+from geomjax.errors import UsageError
 from geomjax.plot import Plan
 from geomjax.scene import Scene, SceneError, iter_jsonl, parse_scene
 

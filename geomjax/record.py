@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geomjax.cli import UsageError, UserError, compose
+from geomjax.errors import UsageError, UserError
 from geomjax.scene import Scene, SceneError
 
 # Translation and rotation directions of the motion keys: (dx, dy, dphi) in steps.
@@ -494,7 +494,7 @@ class RecorderView:
 # Command
 
 
-def _pick_gui_backend(name: str | None) -> None:
+def pick_gui_backend(name: str | None) -> None:
     """Select ``name`` (or matplotlib's default) and insist that it opens windows."""
     import matplotlib
 
@@ -513,42 +513,3 @@ def _pick_gui_backend(name: str | None) -> None:
     if backend.lower() in backend_registry.list_builtin(BackendFilter.NON_INTERACTIVE):
         raise UsageError(f"matplotlib backend {backend!r} cannot open a window: record needs a "
                          "display (DISPLAY) and a GUI backend, e.g. backend=TkAgg")
-
-
-def cmd_record(overrides: Sequence[str]) -> None:
-    """Record demonstrations: scenes=FILE.jsonl [out=DIR start=0 ids=[...] record.*]."""
-    from geomjax.scene import load_scenes
-    from geomjax.verifier import kernel_config
-
-    cfg = compose("record_cmd", overrides)
-    if cfg.scenes is None:
-        raise UsageError("missing required setting(s): scenes=...")
-    scenes = load_scenes(cfg.scenes)
-    ids = [str(i) for i in (cfg.ids or [])]
-    if ids:
-        by_id = {s.id: s for s in scenes}
-        unknown = [i for i in ids if i not in by_id]
-        if unknown:
-            raise UsageError(f"ids=: not in {cfg.scenes}: {', '.join(unknown)}")
-        scenes = [by_id[i] for i in ids]
-    if not scenes:
-        raise UsageError(f"scenes={cfg.scenes}: the file holds no scenes")
-    try:
-        kcfg = kernel_config(cfg.verifier, cfg.reward)
-    except ValueError as err:
-        raise UsageError(str(err)) from None
-    record_cfg = RecordConfig.from_cfg(cfg.record)
-    start = int(cfg.start)
-    if not 0 <= start < len(scenes):
-        raise UsageError(f"start={start}: must be in 0..{len(scenes) - 1} ({len(scenes)} scenes)")
-    _pick_gui_backend(cfg.backend)  # before the session: no JAX compile for a window that cannot open
-    from geomjax.plot import default_densifier
-
-    session = RecordSession(scenes, record_cfg, cfg.out, kcfg, index=start,
-                            densifier_factory=lambda: default_densifier(kcfg, cfg.get("densify")))
-    import matplotlib.pyplot as plt
-
-    view = RecorderView(session)
-    plt.show()
-    del view
-    print(f"saved {len(session.saved)} demonstration(s) to {session.out_dir}")

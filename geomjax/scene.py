@@ -24,10 +24,12 @@ from pydantic import (
     model_validator,
 )
 
+from geomjax.errors import UserError
+
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
 
-class SceneError(ValueError):
+class SceneError(UserError, ValueError):
     """A scene (or scene file) breaks the contract; the message says where and why."""
 
 

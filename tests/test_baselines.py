@@ -29,7 +29,7 @@ from geomjax.baselines.common import (
 from geomjax.baselines.prm import PRMConfig, PRMSubgoalPlanner, subgoal_regions, travel_axes
 from geomjax.baselines.rrt import OMPLUnavailableError, RRTConfig, ompl_available
 from geomjax.batch import SceneArrays
-from geomjax.cli import CONF_DIR, compose, scene_ranges
+from geomjax.compose import compose, conf_dir, scene_ranges
 from geomjax.generator import generate_scenes, load_ranges
 from geomjax.kernels import KernelConfig
 from geomjax.scene import Scene
@@ -56,7 +56,7 @@ def hand_scene(opening_y=(1.5, 4.5), obj=BAR, name="bar", sid="easy") -> Scene:
 
 
 def yaml_cfg(name: str) -> dict:
-    return OmegaConf.to_container(OmegaConf.load(CONF_DIR / "baselines" / f"{name}.yaml"))
+    return OmegaConf.to_container(OmegaConf.load(conf_dir() / "baselines" / f"{name}.yaml"))
 
 
 @pytest.fixture(scope="module")
@@ -268,7 +268,7 @@ def test_rrtconnect_without_ompl_raises_import_error(monkeypatch):
 
 @pytest.mark.parametrize("name,cls", [("prm_subgoal", PRMConfig), ("rrtconnect", RRTConfig)])
 def test_yaml_configs_load_and_comment_every_field(name, cls):
-    path = CONF_DIR / "baselines" / f"{name}.yaml"
+    path = conf_dir() / "baselines" / f"{name}.yaml"
     cfg = yaml_cfg(name)
     assert cfg["name"] == name and name in PLANNERS
     assert set(cfg) == {f for f in cls.__dataclass_fields__}

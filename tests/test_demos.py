@@ -8,8 +8,9 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from geomjax.cli import compose, main
-from geomjax.demos import SETS, build_demos
+from geomjax.cli import main
+from geomjax.compose import compose
+from geomjax.datasets import SETS, build_demos
 
 
 def small(out, *extra):

@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from geomjax.cli import main, scene_ranges
+from geomjax.cli import main
+from geomjax.compose import scene_ranges
 from geomjax.densify import Densifier
 from geomjax.generator import generate_scenes, load_ranges
 from geomjax.kernels import KernelConfig
@@ -18,7 +19,7 @@ from trainer.policies import PolicyOutput, StraightPolicy, make_policy
 
 @pytest.fixture(scope="module")
 def scene_file(tmp_path_factory):
-    from geomjax.cli import compose
+    from geomjax.compose import compose
 
     objects = compose("scenes_cmd", []).objects
     scenes = [s for split, n in (("id", 3), ("ood", 1))
@@ -125,7 +126,7 @@ def test_retries_carry_the_failure_note_and_are_kept_apart(scene_file, tmp_path)
 def test_llm_policy_tiny_model_answers_every_scene_in_order(scene_file):
     from omegaconf import OmegaConf
 
-    from geomjax.cli import compose
+    from geomjax.compose import compose
 
     _, scenes = scene_file
     cfg = OmegaConf.to_container(compose("eval_cmd", ["policy=llm", "model=tiny",

@@ -7,15 +7,15 @@ import pytest
 import shapely
 from omegaconf import OmegaConf
 
-from geomjax.cli import CONF_DIR
+from geomjax.compose import conf_dir
 from geomjax.generator import GeneratorConfigError, generate_scenes, load_ranges
 from geomjax.shapes import build_shape, extents
 
-OBJECTS = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "objects" / "default.yaml"))
+OBJECTS = OmegaConf.to_container(OmegaConf.load(conf_dir() / "objects" / "default.yaml"))
 
 
 def ranges(split: str, **changes):
-    data = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "scene_ranges" / f"{split}.yaml"))
+    data = OmegaConf.to_container(OmegaConf.load(conf_dir() / "scene_ranges" / f"{split}.yaml"))
     data.update(changes)
     return load_ranges(data)
 

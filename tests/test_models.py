@@ -14,7 +14,7 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from geomjax.cli import CONF_DIR
+from geomjax.compose import conf_dir
 from trainer import models
 from trainer.models import (
     CONVERT_MARKER,
@@ -33,8 +33,8 @@ from trainer.models import (
     training_text,
 )
 
-TINY = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "model" / "tiny.yaml"))
-GEN = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "generation" / "default.yaml"))
+TINY = OmegaConf.to_container(OmegaConf.load(conf_dir() / "model" / "tiny.yaml"))
+GEN = OmegaConf.to_container(OmegaConf.load(conf_dir() / "generation" / "default.yaml"))
 SAMPLE = {**GEN, "do_sample": True, "temperature": 1.0, "max_new_tokens": 6}
 GREEDY = {**GEN, "max_new_tokens": 6}
 
@@ -246,7 +246,7 @@ def test_bad_settings_name_the_field(tmp_path: Path):
 
 
 def test_hydra_config_nodes_are_accepted(tiny: LoadedModel):
-    node = OmegaConf.load(CONF_DIR / "model" / "tiny.yaml")
+    node = OmegaConf.load(conf_dir() / "model" / "tiny.yaml")
     loaded = load_model(node)
     gen = OmegaConf.create(GREEDY)
     assert generate(loaded, PROMPTS[:2], gen) == generate(tiny, PROMPTS[:2], GREEDY)
@@ -273,7 +273,7 @@ def test_smollm2_gguf_is_found_without_importing_its_package():
                     reason="NARROWPASS_SKIP_SLOW=1: skips the one test that converts the real "
                            "SmolLM2 GGUF (517 MB, ~20 s on first use)")
 def test_real_smollm2_conversion_and_answer():
-    smol = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "model" / "smollm2.yaml"))
+    smol = OmegaConf.to_container(OmegaConf.load(conf_dir() / "model" / "smollm2.yaml"))
     loaded = load_model(smol)
     assert models.is_complete(loaded.path) and (loaded.path / "model.safetensors").is_file()
     assert 130e6 < sum(p.numel() for p in loaded.model.parameters()) < 140e6

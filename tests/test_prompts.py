@@ -11,21 +11,21 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from geomjax.cli import CONF_DIR
+from geomjax.compose import conf_dir
 from geomjax.generator import generate_scenes, load_ranges
 from trainer.parsing import ParseReason, parse_waypoints
 from trainer.prompts import PromptBuilder, PromptError, failure_note, note_for
 
-DEFAULT_CFG = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "prompt" / "default.yaml"))
+DEFAULT_CFG = OmegaConf.to_container(OmegaConf.load(conf_dir() / "prompt" / "default.yaml"))
 
 
 @pytest.fixture(scope="module")
 def scenes():
     """A few ID and OOD scenes covering every object model and opening count."""
-    objects = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "objects" / "default.yaml"))
+    objects = OmegaConf.to_container(OmegaConf.load(conf_dir() / "objects" / "default.yaml"))
     out = []
     for split in ("id", "ood"):
-        ranges = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "scene_ranges" / f"{split}.yaml"))
+        ranges = OmegaConf.to_container(OmegaConf.load(conf_dir() / "scene_ranges" / f"{split}.yaml"))
         out += list(generate_scenes(load_ranges(ranges), objects, 8, seed=3))
     assert {s.object.name for s in out} >= {"I", "T", "L", "bar"}
     return out
@@ -187,6 +187,6 @@ def test_bad_configs_fail_with_the_setting_named(tmp_path: Path, scenes):
 
 def test_hydra_config_node_is_accepted(scenes):
     """Callers pass the composed ``prompt`` group (a DictConfig), not a plain dict."""
-    node = OmegaConf.load(CONF_DIR / "prompt" / "default.yaml")
+    node = OmegaConf.load(conf_dir() / "prompt" / "default.yaml")
     assert PromptBuilder(node).render(scenes[0]) == PromptBuilder(DEFAULT_CFG).render(scenes[0])
     assert PromptBuilder(None).render(scenes[0])  # all defaults

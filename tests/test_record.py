@@ -19,7 +19,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.backend_bases import KeyEvent  # noqa: E402
 
-from geomjax.cli import UsageError, compose, main  # noqa: E402
+from geomjax.cli import main
+from geomjax.compose import compose
+from geomjax.errors import UsageError
 from geomjax.plot import FAILURE_GID  # noqa: E402
 from geomjax.record import (  # noqa: E402
     RecordConfig,

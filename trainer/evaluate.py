@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geomjax.cli import UsageError
+from geomjax.errors import UsageError
 from geomjax.scene import Scene
 from trainer.metrics import compute_metrics, markdown_table
 from trainer.policies import Policy, PolicyOutput

@@ -21,7 +21,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from geomjax.cli import UsageError
+from geomjax.errors import UsageError
 from geomjax.scene import Scene
 
 

@@ -17,7 +17,8 @@ from typing import Any
 
 import jinja2
 
-from geomjax.cli import CONF_DIR, UserError
+from geomjax.compose import conf_dir
+from geomjax.errors import UserError
 from geomjax.scene import Scene, parse_scene
 from trainer.parsing import HEADER, ParseReason, format_number, format_waypoints
 
@@ -70,7 +71,7 @@ class PromptConfig:
 def resolve_template(name: str) -> Path:
     """A template name from the config as a file: absolute, cwd-relative, or under conf/prompt/."""
     path = Path(name).expanduser()
-    candidates = [path] if path.is_absolute() else [Path.cwd() / path, CONF_DIR / "prompt" / path]
+    candidates = [path] if path.is_absolute() else [Path.cwd() / path, conf_dir() / "prompt" / path]
     for cand in candidates:
         if cand.is_file():
             return cand

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from geomjax.batch import SceneArrays, bucket_size, pack_batch
-from geomjax.cli import UserError
+from geomjax.errors import UserError
 from geomjax.kernels import KernelConfig, state_checks
 from geomjax.scene import Scene
 from geomjax.shapes import extents
@@ -71,7 +71,7 @@ class PlanResult:
 class PlannerConfigError(UserError, ValueError):
     """A planner setting is wrong; the message names ``baselines.<field>``.
 
-    A :class:`geomjax.cli.UserError`, so the CLI prints it as one line (exit 2).
+    A :class:`geomjax.errors.UserError`, so the CLI prints it as one line (exit 2).
     """
 
 

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geomjax.cli import UserError
+from geomjax.errors import UserError
 
 SETS = ("train", "eval_id", "eval_ood")
 PREFIX = {"train": "id-train", "eval_id": "id-eval", "eval_ood": "ood-eval"}
@@ -266,8 +266,8 @@ def build_demos(cfg, executor_factory: Callable[[int], object] | None = None) ->
     """Write the three sets and the manifest under cfg.out; returns the manifest."""
     from omegaconf import OmegaConf
 
-    from geomjax.cli import UsageError
     from geomjax.densify import DensifyConfig
+    from geomjax.errors import UsageError
     from geomjax.expert import ExpertConfig
     from geomjax.generator import load_ranges
     from geomjax.verifier import kernel_config
@@ -363,17 +363,3 @@ class _NullPool:
 
     def __exit__(self, *exc) -> None:
         return None
-
-
-def cmd_demos(overrides: Sequence[str]) -> None:
-    """Expert demonstrations and evaluation sets: out=DIR [n_train= n_eval_id= n_eval_ood= jobs=]."""
-    from geomjax.cli import compose
-
-    cfg = compose("demos_cmd", overrides)
-    manifest = build_demos(cfg)
-    counts = manifest["counts"]
-    rej = manifest["rejection"]
-    print(f"wrote {counts['train']} demonstrations ({rej['train']['solved']}/{rej['train']['drawn']} "
-          f"ID scenes solved), {counts['eval_id']} ID and {counts['eval_ood']} OOD evaluation "
-          f"scenes (expert solved {rej['eval_id']['solved']} and {rej['eval_ood']['solved']}) "
-          f"to {cfg.out}")

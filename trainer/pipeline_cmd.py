@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from geomjax.cli import UsageError
+from geomjax.errors import UsageError
 
 
 def _run(argv: list[str]) -> None:
@@ -29,7 +29,11 @@ def _run(argv: list[str]) -> None:
         raise UsageError(f"demo step failed: narrowpass {' '.join(argv)}")
 
 
-def run_demo(cfg) -> Path:
+def cmd_demo(overrides) -> Path:
+    """Run the reduced-scale demo: data sets, Table-1 evaluation, figures."""
+    from geomjax.compose import compose
+
+    cfg = compose("demo_cmd", overrides)
     out = Path(cfg.out)
     data = out / "data"
     _run(["demos", f"out={data}", f"n_train={int(cfg.n_train)}", f"n_eval_id={int(cfg.n_eval_id)}",

@@ -11,7 +11,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from geomjax.cli import UsageError, compose
+from geomjax.compose import compose
+from geomjax.errors import UsageError
 
 
 def cmd_eval(overrides: Sequence[str]) -> None:
