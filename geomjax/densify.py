@@ -19,7 +19,6 @@ the scene, so a warm cache changes speed, never results.
 
 from __future__ import annotations
 
-import math
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
@@ -29,8 +28,9 @@ import numpy as np
 from geomjax.batch import SceneArrays, bucket_pow2, bucket_size, pack_batch
 from geomjax.config import config_from_mapping
 from geomjax.kernels import VIOLATIONS, KernelConfig, verify
-from geomjax.lattice import LatticeConfig, LatticeTooLarge, SceneLattice, wrap
+from geomjax.lattice import LatticeConfig, LatticeTooLarge, SceneLattice
 from geomjax.scene import Scene
+from geomjax.se2 import interpolate
 
 
 @dataclass(frozen=True)
@@ -113,18 +113,8 @@ class DenseTrajectory:
 
 def straight_segment(a: np.ndarray, b: np.ndarray, max_lin: float, max_ang: float,
                      fraction: float) -> np.ndarray:
-    """States a .. b on the straight interpolation, steps at ``fraction`` of the C4 limits.
-
-    a and b are returned exactly as given; the heading turns by wrap(b - a).
-    """
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    dphi = float(wrap(b[2] - a[2]))
-    dist = math.hypot(b[0] - a[0], b[1] - a[1])
-    steps = max(1, math.ceil(max(dist / (fraction * max_lin), abs(dphi) / (fraction * max_ang))))
-    eta = np.linspace(0.0, 1.0, steps + 1)[:, None]
-    states = a + eta * np.array([b[0] - a[0], b[1] - a[1], dphi])
-    states[0], states[-1] = a, b
-    return states
+    """States a .. b on the straight interpolation, steps at ``fraction`` of the C4 limits."""
+    return interpolate(a, b, fraction * max_lin, fraction * max_ang)
 
 
 def _as_waypoints(waypoints) -> np.ndarray:

@@ -18,7 +18,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from geomjax.errors import UserError
-from geomjax.scene import Scene, _segments_intersect, footprint, format_validation_error
+from geomjax.geometry import polygon_meets_rect
+from geomjax.scene import Scene, format_validation_error
+from geomjax.se2 import footprint
 from geomjax.shapes import BUILDERS, build_shape, extents
 
 Interval = tuple[float, float]
@@ -120,28 +122,6 @@ def draw(rng: np.random.Generator, intervals: Sequence[Interval]) -> float:
     k = int(rng.choice(len(intervals), p=lengths / lengths.sum()))
     lo, hi = intervals[k]
     return float(rng.uniform(lo, hi))
-
-
-def polygon_meets_rect(pts: np.ndarray, rect: tuple[float, float, float, float]) -> bool:
-    """Closed polygon (world vertices) intersects closed rectangle (x0, x1, y0, y1)."""
-    x0, x1, y0, y1 = rect
-    if np.any((pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1)):
-        return True
-    corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
-    n = len(pts)
-    for i in range(n):
-        a, b = pts[i], pts[(i + 1) % n]
-        for j in range(4):
-            if _segments_intersect(a, b, corners[j], corners[(j + 1) % 4]):
-                return True
-    # Rectangle wholly inside the polygon: test one corner (even-odd rule).
-    cx, cy = corners[0]
-    inside = False
-    for i in range(n):
-        (xa, ya), (xb, yb) = pts[i], pts[(i + 1) % n]
-        if (ya > cy) != (yb > cy) and cx < xa + (cy - ya) * (xb - xa) / (yb - ya):
-            inside = not inside
-    return inside
 
 
 def generate_scene(ranges: SceneRanges, objects: Mapping[str, Mapping[str, float]],

@@ -33,17 +33,12 @@ import numpy as np
 from geomjax.batch import SceneArrays, bucket_size, pack_batch
 from geomjax.kernels import KernelConfig, state_checks
 from geomjax.scene import Scene
+from geomjax.se2 import TWO_PI, wrap
 
-TWO_PI = 2.0 * math.pi
 UNKNOWN, FREE, BLOCKED = 0, 1, 2
 # Pre-filter tolerance (m): a float64 box test decides only with this much room to spare,
 # far above float32 rounding of the kernels' vertex positions.
 _PREFILTER_TOL = 1e-5
-
-
-def wrap(angle):
-    """Map angles to [-pi, pi) (the verifier's formula)."""
-    return np.mod(np.asarray(angle, dtype=np.float64) + math.pi, TWO_PI) - math.pi
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,7 @@ import numpy as np
 
 from geomjax.errors import UsageError, UserError
 from geomjax.scene import Scene, SceneError
+from geomjax.se2 import wrap
 
 # Translation and rotation directions of the motion keys: (dx, dy, dphi) in steps.
 MOTION_KEYS: dict[str, tuple[int, int, int]] = {
@@ -93,11 +94,6 @@ class RecordConfig:
             return cls(**{k: type(getattr(cls, k))(cfg[k]) for k in fields if k in cfg})
         except (TypeError, ValueError) as err:
             raise UsageError(f"record: {err}") from None
-
-
-def wrap(angle: float) -> float:
-    """Angle in [-pi, pi), as the verifier's wrap."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 Pose = tuple[float, float, float]

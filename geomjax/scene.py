@@ -9,7 +9,6 @@ raises :class:`SceneError` whose message names the file, the line (JSONL) and th
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Annotated, Literal
@@ -25,6 +24,8 @@ from pydantic import (
 )
 
 from geomjax.errors import UserError
+from geomjax.geometry import segments_intersect
+from geomjax.se2 import footprint  # noqa: F401  (re-exported: scene users draw footprints)
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
@@ -143,14 +144,6 @@ class Scene(_Strict):
         return json.dumps(self.model_dump(mode="json"), separators=(",", ":"))
 
 
-def footprint(pose, verts: np.ndarray) -> np.ndarray:
-    """World vertices (N, 2) of the object at ``pose`` = (x, y, phi)."""
-    x, y, phi = pose
-    c, s = math.cos(phi), math.sin(phi)
-    rot = np.array([[c, -s], [s, c]])
-    return verts @ rot.T + np.array([x, y])
-
-
 def polygon_problem(verts: np.ndarray) -> str | None:
     """Why ``verts`` is not a simple polygon with area, or None if it is."""
     n = len(verts)
@@ -164,33 +157,12 @@ def polygon_problem(verts: np.ndarray) -> str | None:
             if j == i or (j + 1) % n == i or j == (i + 1) % n:
                 continue  # adjacent edges share a vertex by construction
             c, d = verts[j], verts[(j + 1) % n]
-            if _segments_intersect(a, b, c, d):
+            if segments_intersect(a, b, c, d):
                 return f"polygon is self-intersecting (edges {i} and {j} cross)"
     area = 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
     if abs(area) <= 1e-12:
         return "polygon has zero area"
     return None
-
-
-def _orient(a, b, c) -> float:
-    return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
-
-
-def _on_segment(a, b, p) -> bool:
-    return min(a[0], b[0]) <= p[0] <= max(a[0], b[0]) and min(a[1], b[1]) <= p[1] <= max(a[1], b[1])
-
-
-def _segments_intersect(a, b, c, d) -> bool:
-    """Closed segments ab and cd share a point (touching counts)."""
-    o1, o2, o3, o4 = _orient(a, b, c), _orient(a, b, d), _orient(c, d, a), _orient(c, d, b)
-    if ((o1 > 0) != (o2 > 0)) and ((o3 > 0) != (o4 > 0)) and o1 and o2 and o3 and o4:
-        return True
-    return (
-        (o1 == 0 and _on_segment(a, b, c))
-        or (o2 == 0 and _on_segment(a, b, d))
-        or (o3 == 0 and _on_segment(c, d, a))
-        or (o4 == 0 and _on_segment(c, d, b))
-    )
 
 
 # ----------------------------------------------------------------------------------------

@@ -19,6 +19,7 @@ import numpy as np
 from geomjax.batch import SceneArrays, pack_batch
 from geomjax.kernels import VIOLATIONS, KernelConfig, verify
 from geomjax.scene import Scene, SceneError, iter_jsonl, parse_scene
+from geomjax.se2 import interpolate
 
 
 @dataclass(frozen=True)
@@ -224,13 +225,6 @@ def straight_line(scene: Scene, fraction: float = 0.95) -> np.ndarray:
     The lower-bound baseline and a handy demo input: it passes through walls, so it
     shows the verifier at work.
     """
-    start, goal = np.asarray(scene.start), np.asarray(scene.goal)
-    dphi = (goal[2] - start[2] + math.pi) % (2 * math.pi) - math.pi
-    dist = float(np.hypot(*(goal[:2] - start[:2])))
-    steps = max(1, math.ceil(max(dist / (fraction * scene.limits.max_step_lin),
-                                 abs(dphi) / (fraction * scene.limits.max_step_ang))))
-    eta = np.linspace(0.0, 1.0, steps + 1)[:, None]
-    states = start + eta * np.array([goal[0] - start[0], goal[1] - start[1], dphi])
-    states[-1] = goal
-    return states
-
+    lim = scene.limits
+    return interpolate(scene.start, scene.goal, fraction * lim.max_step_lin,
+                       fraction * lim.max_step_ang)

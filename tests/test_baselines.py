@@ -20,11 +20,9 @@ from geomjax.baselines.common import (
     NO_PATH,
     TIMEOUT,
     KernelChecker,
-    interpolate,
     motion_poses,
     planning_arrays,
     poses_valid,
-    wrap,
 )
 from geomjax.baselines.prm import PRMConfig, PRMSubgoalPlanner, subgoal_regions, travel_axes
 from geomjax.baselines.rrt import OMPLUnavailableError, RRTConfig, ompl_available
@@ -33,6 +31,7 @@ from geomjax.compose import compose, conf_dir, scene_ranges
 from geomjax.generator import generate_scenes, load_ranges
 from geomjax.kernels import KernelConfig
 from geomjax.scene import Scene
+from geomjax.se2 import interpolate, wrap
 from geomjax.verifier import Case, Verifier
 
 HAVE_OMPL = ompl_available()
@@ -107,7 +106,9 @@ def test_interpolate_obeys_step_limits_and_ends_exactly():
         steps = np.diff(line, axis=0)
         assert np.hypot(steps[:, 0], steps[:, 1]).max() <= 0.2 + 1e-12
         assert np.abs(wrap(steps[:, 2])).max() <= 0.25 + 1e-12
-        assert np.all(line[:, 2] >= -math.pi) and np.all(line[:, 2] < math.pi)
+        # se2.interpolate: both ends exactly as given, headings unwrapped in between
+        np.testing.assert_array_equal(line[0], a)
+        np.testing.assert_array_equal(line[-1], b)
         # Heading moves along the shorter arc, monotonically.
         turn = wrap(steps[:, 2])
         assert np.all(turn * np.sign(wrap(b[2] - a[2])) >= -1e-12)

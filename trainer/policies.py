@@ -23,6 +23,7 @@ import numpy as np
 
 from geomjax.errors import UsageError
 from geomjax.scene import Scene
+from geomjax.se2 import wrap
 
 
 @dataclass
@@ -67,11 +68,11 @@ def straight_waypoints(scene: Scene) -> np.ndarray:
     """
     n = scene.waypoints_per_opening * len(scene.openings)
     start, goal = np.asarray(scene.start, float), np.asarray(scene.goal, float)
-    dphi = (goal[2] - start[2] + np.pi) % (2 * np.pi) - np.pi
+    dphi = wrap(float(goal[2] - start[2]))
     fractions = np.arange(1, n + 1) / (n + 1)
     out = start[None, :] + fractions[:, None] * np.array([goal[0] - start[0],
                                                          goal[1] - start[1], dphi])
-    out[:, 2] = (out[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    out[:, 2] = wrap(out[:, 2])
     return out
 
 

@@ -38,9 +38,9 @@ from geomjax.batch import SceneArrays, bucket_size, pack_batch
 from geomjax.errors import UserError
 from geomjax.kernels import KernelConfig, state_checks
 from geomjax.scene import Scene
+from geomjax.se2 import interpolate
+from geomjax.se2 import substeps as substeps_of
 from geomjax.shapes import extents
-
-TWO_PI = 2.0 * math.pi
 
 # Stable failure reasons (the evaluation counts them).
 TIMEOUT = "timeout"
@@ -97,11 +97,6 @@ def check_settings(group: str, checks: Mapping[str, bool], values) -> None:
 # Geometry helpers
 
 
-def wrap(angle):
-    """Map angles to [-pi, pi) (the verifier's formula)."""
-    return np.mod(np.asarray(angle, dtype=np.float64) + math.pi, TWO_PI) - math.pi
-
-
 def step_limits(scene: Scene, fraction: float) -> tuple[float, float]:
     """(linear, angular) step used for interpolation: ``fraction`` of the C4 limits.
 
@@ -109,47 +104,6 @@ def step_limits(scene: Scene, fraction: float) -> tuple[float, float]:
     over the limit.
     """
     return scene.limits.max_step_lin * fraction, scene.limits.max_step_ang * fraction
-
-
-def interpolate(a, b, lin: float, ang: float) -> np.ndarray:
-    """Dense states a..b (both included), evenly spaced, every step within (lin, ang).
-
-    Linear in x, y; heading along the shorter arc, as the verifier's substeps move. At
-    least one step, so a == b gives [a, b]. Headings are returned wrapped to [-pi, pi).
-    """
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    dphi = float(wrap(b[2] - a[2]))
-    dist = math.hypot(b[0] - a[0], b[1] - a[1])
-    n = max(1, math.ceil(max(dist / lin, abs(dphi) / ang) - 1e-12))
-    eta = np.linspace(0.0, 1.0, n + 1)[:, None]
-    out = a + eta * np.array([b[0] - a[0], b[1] - a[1], dphi])
-    out[-1, :2] = b[:2]
-    out[:, 2] = wrap(out[:, 2])
-    return out
-
-
-def densify_path(poses: np.ndarray, lin: float, ang: float) -> np.ndarray:
-    """Concatenated :func:`interpolate` over consecutive poses (junctions not repeated)."""
-    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
-    if len(poses) == 1:
-        return poses.copy()
-    pieces = [poses[:1]]
-    for a, b in zip(poses[:-1], poses[1:], strict=True):
-        pieces.append(interpolate(a, b, lin, ang)[1:])
-    return np.vstack(pieces)
-
-
-def substeps_of(states: np.ndarray, substeps: int) -> np.ndarray:
-    """The verifier's C3 substep poses ((T-1) * S, 3) between consecutive dense states."""
-    states = np.asarray(states, dtype=np.float64).reshape(-1, 3)
-    if substeps == 0 or len(states) < 2:
-        return np.zeros((0, 3))
-    prev, nxt = states[:-1], states[1:]
-    eta = (np.arange(1, substeps + 1) / (substeps + 1))[None, :, None]
-    delta = np.stack([nxt[:, 0] - prev[:, 0], nxt[:, 1] - prev[:, 1],
-                      wrap(nxt[:, 2] - prev[:, 2])], axis=-1)[:, None, :]
-    return (prev[:, None, :] + eta * delta).reshape(-1, 3)
 
 
 def planning_arrays(scene: Scene, clearance: float) -> SceneArrays:

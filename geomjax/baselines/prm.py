@@ -46,18 +46,17 @@ from geomjax.baselines.common import (
     PlanResult,
     check_settings,
     config_from_mapping,
-    densify_path,
-    interpolate,
     longest_extent,
     planning_arrays,
     poses_valid,
     step_limits,
     straight_fallback,
     true_checker,
-    wrap,
 )
 from geomjax.kernels import KernelConfig
 from geomjax.scene import Scene
+from geomjax.se2 import interpolate, wrap
+from geomjax.se2 import interpolate_path as densify_path
 
 
 @dataclass(frozen=True)

@@ -42,8 +42,6 @@ from geomjax.baselines.common import (
     PlanResult,
     check_settings,
     config_from_mapping,
-    densify_path,
-    interpolate,
     motion_poses,
     planning_arrays,
     poses_valid,
@@ -53,6 +51,8 @@ from geomjax.baselines.common import (
 )
 from geomjax.kernels import KernelConfig
 from geomjax.scene import Scene
+from geomjax.se2 import interpolate
+from geomjax.se2 import interpolate_path as densify_path
 
 
 class OMPLUnavailableError(ImportError):
