@@ -7,6 +7,7 @@ defaults:
   - expert: default          # whole-scene planner and waypoint extraction
   - verifier: default        # substeps and dtype of the checks (the expert verifies in exact mode)
   - reward: default          # cost weights of the recorded verdicts
+  - runtime: default       # JAX compilation cache (runtime.compile_cache=null: off)
   - _self_
 out: ???                # output folder: train.jsonl, eval_id.jsonl, eval_ood.jsonl, manifest.json
 n_train: 2000           # expert demonstrations in train.jsonl (ID scenes are drawn until this many are solved)

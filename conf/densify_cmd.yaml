@@ -3,6 +3,7 @@ defaults:
   - densify: default   # lattice, windows and budgets (conf/densify/default.yaml)
   - verifier: default  # collision mode, substeps and dtype the plans are checked and verified with (its dtype is the densifier's too)
   - reward: default    # cost weights and alpha of the verdicts written
+  - runtime: default       # JAX compilation cache (runtime.compile_cache=null: off)
   - _self_
 input: ???             # JSONL: one {"scene": {...}, "waypoints": [[x, y, phi], ...]} per line
 output: ???            # JSONL: per line the id, states, segment, fallback, method and the verdict

@@ -10,6 +10,7 @@ defaults:
   - generation: default    # greedy decoding by default
   - eval: default          # batch size, retries, figures, ...
   - policy: expert         # llm | expert | straight | prm_subgoal | astar_full | rrtconnect
+  - runtime: default       # JAX compilation cache (runtime.compile_cache=null: off)
   - _self_
 scenes: null               # required: JSONL of scenes (or demos records {"scene": ...}); may mix ID and OOD
 out: eval_out              # DIR: DIR/<policy>/scenes.jsonl, metrics.json, figures; DIR/table.md

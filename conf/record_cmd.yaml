@@ -4,6 +4,7 @@ defaults:
   - verifier: default  # checks behind the live C1/C2 status and the V verdict
   - reward: default    # reward shown with the V verdict
   - densify: default   # the densifier for plans given as waypoints (conf/densify/default.yaml)
+  - runtime: default       # JAX compilation cache (runtime.compile_cache=null: off)
   - _self_
 scenes: null           # required: JSONL (or .json) scene file to record demonstrations for
 out: recordings        # directory for <scene id>.csv files and the demonstrations JSONL (never overwritten)

@@ -2,6 +2,7 @@
 defaults:
   - scene_ranges: id  # which range file of conf/scene_ranges/ (set by split=...)
   - objects: default  # object model sizes
+  - runtime: default       # JAX compilation cache (runtime.compile_cache=null: off)
   - _self_
 split: id             # id or ood: selects conf/scene_ranges/<split>.yaml
 n: 500                # number of scenes to write

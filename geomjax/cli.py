@@ -129,7 +129,7 @@ def print_config(name: str, overrides: Sequence[str]) -> None:
 
     from geomjax.compose import compose
 
-    print(OmegaConf.to_yaml(compose(COMMANDS[name][1], overrides)), end="")
+    print(OmegaConf.to_yaml(compose(COMMANDS[name][1], overrides, allow_missing=True)), end="")
 
 
 def _split_cfg_flag(overrides: list[str]) -> tuple[list[str], bool]:

@@ -44,10 +44,12 @@ def load_yaml(*parts: str) -> dict:
     return OmegaConf.to_container(OmegaConf.load(conf_path(*parts)), resolve=True)
 
 
-def compose(config_name: str, overrides: Sequence[str] = (), *, resolve: bool = True):
+def compose(config_name: str, overrides: Sequence[str] = (), *, resolve: bool = True,
+            allow_missing: bool = False):
     """``<config_name>.yaml`` composed with Hydra overrides (no working-dir change).
 
-    Missing required settings (``???``) are reported together, by their override names.
+    Missing required settings (``???``) are reported together, by their override names,
+    unless ``allow_missing`` (``--cfg job`` shows them as ``???``).
     """
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
@@ -58,12 +60,12 @@ def compose(config_name: str, overrides: Sequence[str] = (), *, resolve: bool = 
     try:
         with initialize_config_dir(config_dir=str(conf_dir()), version_base=None):
             cfg = hydra_compose(config_name=config_name, overrides=list(overrides))
-        if resolve:
+        if resolve and not allow_missing:
             OmegaConf.resolve(cfg)
         missing = sorted(OmegaConf.missing_keys(cfg))
     except (HydraException, OmegaConfBaseException) as err:
         raise UsageError("config: " + " ".join(str(err).split())) from None
-    if missing:
+    if missing and not allow_missing:
         raise UsageError(f"missing required setting(s): {', '.join(f'{k}=...' for k in missing)}")
     return cfg
 
@@ -78,3 +80,15 @@ def scene_ranges(split: str, overrides: Sequence[str] = ()):
         known = sorted(p.stem for p in conf_path("scene_ranges").glob("*.yaml"))
         raise UsageError(f"split={split}: no conf/scene_ranges/{split}.yaml (known: {', '.join(known)})")
     return compose("scenes_cmd", [f"scene_ranges={split}", *overrides]).scene_ranges
+
+
+def compose_command(config_name: str, overrides: Sequence[str] = ()):
+    """:func:`compose`, then the process-wide runtime settings it asks for (x64, JAX cache)."""
+    from geomjax.runtime import configure
+
+    cfg = compose(config_name, overrides)
+    try:
+        configure(cfg)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    return cfg

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from geomjax.errors import UserError
+from geomjax.runtime import resolve_cache_dir, use_compilation_cache
 
 SETS = ("train", "eval_id", "eval_ood")
 PREFIX = {"train": "id-train", "eval_id": "id-eval", "eval_ood": "ood-eval"}
@@ -93,31 +94,6 @@ def _init_worker(xla_flags: str, cache_dir: str | None) -> None:
     persistent compilation cache, so that workers load the kernels instead of compiling."""
     os.environ["XLA_FLAGS"] = xla_flags
     use_compilation_cache(cache_dir)
-
-
-def use_compilation_cache(cache_dir: str | None) -> None:
-    """Point JAX's persistent compilation cache at ``cache_dir`` (None: leave it off).
-
-    The kernels compile dozens of programs per process (about a minute on two cores);
-    with the cache a second process, or a second run, loads them in seconds.
-    """
-    if not cache_dir:
-        return
-    import jax
-
-    Path(cache_dir).mkdir(parents=True, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", str(cache_dir))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-
-
-def resolve_cache_dir(value) -> str | None:
-    """``auto``: $XDG_CACHE_HOME (or ~/.cache)/narrowpass/jax; null/empty: off; else a path."""
-    if value is None or str(value).strip() in ("", "null", "none", "None"):
-        return None
-    if str(value) == "auto":
-        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-        return os.path.join(base, "narrowpass", "jax")
-    return str(Path(str(value)).expanduser())
 
 
 class _Pool:

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from geomjax.compose import compose
+from geomjax.compose import compose_command
 from geomjax.datasets import build_demos
 
 
 def cmd_demos(overrides: Sequence[str]) -> None:
     """Expert demonstrations and evaluation sets: out=DIR [n_train= n_eval_id= n_eval_ood= jobs=]."""
-    cfg = compose("demos_cmd", overrides)
+    cfg = compose_command("demos_cmd", overrides)
     manifest = build_demos(cfg)
     counts = manifest["counts"]
     rej = manifest["rejection"]

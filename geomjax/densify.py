@@ -25,11 +25,11 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from geomjax.batch import SceneArrays, bucket_pow2, bucket_size, pack_batch
 from geomjax.config import config_from_mapping
-from geomjax.kernels import VIOLATIONS, KernelConfig, verify
+from geomjax.kernels import KernelConfig
 from geomjax.lattice import LatticeConfig, LatticeTooLarge, SceneLattice
 from geomjax.scene import Scene
+from geomjax.runtime import require_dtype
 from geomjax.se2 import interpolate
 
 
@@ -144,10 +144,7 @@ class Densifier:
     def __init__(self, cfg: DensifyConfig | None = None, kernel_cfg: KernelConfig | None = None):
         self.cfg = cfg or DensifyConfig()
         self.kernel_cfg = kernel_cfg or KernelConfig()
-        if self.cfg.dtype == "float64":  # as the Verifier does: float64 needs JAX x64
-            import jax
-
-            jax.config.update("jax_enable_x64", True)
+        require_dtype(self.cfg.dtype)  # float64 needs JAX x64: geomjax.runtime switches it on
         self.lattice_cfg = self.cfg.lattice()
         self._cache: OrderedDict[str, SceneLattice] = OrderedDict()
 
@@ -280,43 +277,15 @@ def _assemble(points: np.ndarray, segs: list[_Segment]) -> DenseTrajectory:
 
 
 def verify_dense(scene: Scene, denses: Sequence[DenseTrajectory | np.ndarray],
-                 kernel_cfg: KernelConfig | None = None, dtype: str = "float32",
-                 pad_verts: int = 12, pad_obstacles: int = 8, min_states: int = 128) -> list[dict]:
-    """Verdicts (DESIGN.md's fields) of dense trajectories of one scene, in order.
+                 kernel_cfg: KernelConfig | None = None, dtype: str = "float32") -> list[dict]:
+    """Verdicts of dense trajectories of one scene, in one kernel call (the Verifier's).
 
-    The verifier's own kernel (:func:`geomjax.kernels.verify`) on a batch padded to fixed
-    vertex and obstacle counts and a power-of-two state count of at least ``min_states``:
-    padding never changes a verdict, and the few fixed shapes keep compiles per process
-    few (the expert verifies thousands of plans of scenes with different polygons).
-    A DenseTrajectory's verdict also carries ``first_fail_waypoint``.
+    A DenseTrajectory's verdict also carries ``first_fail_waypoint``. Kept for the
+    densifier's own producers (expert, benchmarks); consumers of answers use
+    :mod:`geomjax.scoring`.
     """
-    if not denses:
-        return []
-    kernel_cfg = kernel_cfg or KernelConfig()
-    arrays = SceneArrays.from_scene(scene)
-    trajs = [d.states if isinstance(d, DenseTrajectory) else np.asarray(d) for d in denses]
-    longest = max(len(t) for t in trajs)
-    batch = pack_batch(
-        [arrays] * len(trajs), trajs, dtype=np.float32 if dtype == "float32" else np.float64,
-        pad_states=bucket_pow2(longest, min_states),
-        pad_verts=max(pad_verts, bucket_size(len(arrays.verts), 4)),
-        pad_obstacles=max(pad_obstacles, bucket_size(len(arrays.obstacles))))
-    result = verify(batch, kernel_cfg)
-    first = np.asarray(result.first_fail_state)
-    code = np.asarray(result.code)
-    cost = np.asarray(result.cost, dtype=np.float64)
-    rew = np.asarray(result.reward, dtype=np.float64)
-    verdicts = []
-    for i, d in enumerate(denses):
-        failed = int(code[i]) != 0
-        verdict = {
-            "feasible": not failed,
-            "violation": VIOLATIONS[int(code[i])],
-            "first_fail_state": int(first[i]) if failed else None,
-            "cost": float(cost[i]),
-            "reward": float(rew[i]),
-        }
-        if isinstance(d, DenseTrajectory):
-            verdict["first_fail_waypoint"] = d.first_fail_waypoint(verdict["first_fail_state"])
-        verdicts.append(verdict)
-    return verdicts
+    from geomjax.verifier import Case, Verifier
+
+    cases = [Case(scene, d.states, d.segment) if isinstance(d, DenseTrajectory)
+             else Case(scene, np.asarray(d)) for d in denses]
+    return Verifier(kernel_cfg, dtype=dtype).verify(cases)

@@ -14,7 +14,7 @@ JSONL records the tools write.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -67,85 +67,48 @@ class Plan:
 # Completing plans: densify, verify
 
 
-def default_densifier(kernel_cfg=None, densify_cfg=None):
-    """The project densifier (``densify_cfg``: a Hydra ``densify`` group or None).
-
-    PlotError if the densifier is not part of this build or its config is wrong.
-    """
-    try:
-        from geomjax.densify import Densifier, DensifyConfig
-    except ModuleNotFoundError as err:
-        if err.name in ("geomjax.densify",):
-            raise PlotError("waypoints need the densifier (geomjax.densify), which is not "
-                            "available in this build; give dense 'states' instead") from None
-        raise
-    try:
-        cfg = DensifyConfig.from_cfg(densify_cfg) if densify_cfg is not None else None
-    except ValueError as err:
-        raise PlotError(str(err)) from None
-    return Densifier(cfg=cfg, kernel_cfg=kernel_cfg)
-
-
-def _with_dense(plan: Plan, dense) -> Plan:
-    return replace(plan, states=np.asarray(dense.states, dtype=np.float64),
-                   segment=np.asarray(dense.segment), fallback=np.asarray(dense.fallback, dtype=bool))
-
-
-def densify_plans(plans: Sequence[Plan], densifier, progress: bool = False) -> list[Plan]:
-    """``plans`` with ``states``, ``segment`` and ``fallback`` from their waypoints.
-
-    Plans of one scene go to ``densify_many`` together where the densifier has it (they
-    share its per-scene lattice and kernel batches); results equal one-by-one calls.
-    """
-    groups: dict[str, list[int]] = {}
-    for k, plan in enumerate(plans):
-        groups.setdefault(plan.scene.to_json(), []).append(k)
-    from tqdm import tqdm
-
-    out = list(plans)
-    for index in tqdm(list(groups.values()), desc="densify", unit="scene", disable=not progress):
-        scene = plans[index[0]].scene
-        sets = [np.asarray(plans[k].waypoints, dtype=np.float64).reshape(-1, 3) for k in index]
-        if hasattr(densifier, "densify_many"):
-            denses = densifier.densify_many(scene, sets)
-        else:
-            denses = [densifier.densify(scene, w) for w in sets]
-        for k, dense in zip(index, denses, strict=True):
-            out[k] = _with_dense(plans[k], dense)
-    return out
-
-
-def complete_plans(plans: Sequence[Plan], verifier=None,
-                   densifier_factory: Callable[[], object] | None = None,
-                   progress: bool = False) -> list[Plan]:
+def complete_plans(plans: Sequence[Plan], scorer=None) -> list[Plan]:
     """Densify plans that have waypoints but no states; verify those without a verdict.
 
-    The densifier is made only if some plan needs it (it may be costly to build, or
-    missing); all verifications run as one batch. A verdict of a densified plan gets
-    ``first_fail_waypoint`` from the segment map, as ``narrowpass verify`` would write it.
+    Everything goes through the shared pipeline (:class:`geomjax.scoring.PlanScorer`, a
+    default one when ``scorer`` is None): plans of one scene are densified together and all
+    of them verified in one kernel call, so a figure shows exactly the verdict that
+    ``narrowpass verify`` and evaluation give. A verdict already in the record is kept.
     """
+    from geomjax.scoring import PlanInput, PlanScorer
+
     out = list(plans)
-    need = [k for k, p in enumerate(out) if p.states is None and p.waypoints is not None]
-    if need:
-        densifier = (densifier_factory or default_densifier)()
-        done = densify_plans([out[k] for k in need], densifier, progress)
-        for k, plan in zip(need, done, strict=True):
-            out[k] = plan
-    todo = [k for k, p in enumerate(out) if p.verdict is None and p.states is not None]
-    if todo:
-        if verifier is None:
-            from geomjax.verifier import Verifier
-
-            verifier = Verifier()
-        from geomjax.verifier import Case
-
-        verdicts = verifier.verify([Case(out[k].scene, out[k].states) for k in todo])
-        for k, verdict in zip(todo, verdicts, strict=True):
+    todo = [k for k, p in enumerate(out)
+            if (p.states is None and p.waypoints is not None)
+            or (p.verdict is None and p.states is not None)]
+    if not todo:
+        return out
+    if scorer is None:
+        scorer = PlanScorer()
+    groups: dict[str, list[int]] = {}
+    for k in todo:
+        groups.setdefault(out[k].scene.to_json(), []).append(k)
+    order = list(groups.values())
+    inputs = []
+    for index in order:
+        row = []
+        for k in index:
             plan = out[k]
-            first = verdict.get("first_fail_state")
-            if plan.segment is not None and first is not None:
-                verdict = {**verdict, "first_fail_waypoint": int(plan.segment[first])}
-            out[k] = replace(plan, verdict=verdict)
+            row.append(PlanInput(states=plan.states) if plan.states is not None
+                       else PlanInput(waypoints=np.asarray(plan.waypoints, np.float64).reshape(-1, 3)))
+        inputs.append((out[index[0]].scene, row))
+    try:
+        scored = scorer.score_groups(inputs)
+    except ImportError as err:  # a trimmed build without the densifier
+        raise PlotError(f"the densifier is not available ({err})") from None
+    for index, group in zip(order, scored, strict=True):
+        for k, score in zip(index, group, strict=True):
+            plan = out[k]
+            if score.dense is not None:
+                plan = replace(plan, states=np.asarray(score.dense.states, np.float64),
+                               segment=np.asarray(score.dense.segment),
+                               fallback=np.asarray(score.dense.fallback, dtype=bool))
+            out[k] = replace(plan, verdict=plan.verdict if plan.verdict is not None else score.verdict)
     return out
 
 

@@ -16,13 +16,12 @@ A bad record ends in one error line naming file:line and the field.
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from geomjax.compose import compose
+from geomjax.compose import compose_command
 from geomjax.errors import UsageError
 from geomjax.plot import Plan
 from geomjax.scene import Scene, SceneError, iter_jsonl, parse_scene
@@ -170,7 +169,7 @@ def cmd_plot(overrides: Sequence[str]) -> None:
     """Draw scenes (scenes=FILE.jsonl) or plans (plans=FILE.jsonl, compare=auto) to out=."""
     from geomjax.plot import check_figure_path
 
-    cfg = compose("plot_cmd", overrides)
+    cfg = compose_command("plot_cmd", overrides)
     out = check_figure_path(cfg.out)
     n = int(cfg.n)
     if n < 1:
@@ -207,14 +206,8 @@ def _plot_scenes(cfg, out: Path, n: int, columns: int, every: int, dpi: int) -> 
 
 def _plot_plans(cfg, files: list[str], out: Path, n: int, columns: int, every: int,
                 dpi: int) -> Path:
-    from geomjax.plot import (
-        PlotError,
-        complete_plans,
-        default_densifier,
-        save_comparison,
-        save_plan_grid,
-    )
-    from geomjax.verifier import Verifier, kernel_config
+    from geomjax.plot import PlotError, complete_plans, save_comparison, save_plan_grid
+    from geomjax.scoring import PlanScorer, ScoringConfig
 
     labels = _as_list(cfg.labels)
     if labels and len(labels) != len(files):
@@ -233,13 +226,11 @@ def _plot_plans(cfg, files: list[str], out: Path, n: int, columns: int, every: i
     compare = _compare_mode(cfg.compare, plans, len(files))
     plans = _select(plans, _as_list(cfg.ids), n, compare)
     try:
-        kcfg = kernel_config(cfg.verifier, cfg.reward)
-        verifier = Verifier(kcfg, dtype=str(cfg.verifier.dtype))
+        scorer = PlanScorer(ScoringConfig.from_cfg(cfg))
     except ValueError as err:
         raise UsageError(str(err)) from None
     try:
-        plans = complete_plans(plans, verifier, lambda: default_densifier(kcfg, cfg.get("densify")),
-                               progress=sys.stderr.isatty())
+        plans = complete_plans(plans, scorer)
     except PlotError as err:
         first = next(p for p in plans if p.states is None and p.waypoints is not None)
         raise PlotError(f"{first.where}: {err}") from None

@@ -34,12 +34,14 @@ import math
 import os
 import re
 import tempfile
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from geomjax.config import config_from_mapping
 from geomjax.errors import UsageError, UserError
 from geomjax.scene import Scene, SceneError
 from geomjax.se2 import wrap
@@ -64,7 +66,7 @@ class RecordConfig:
     """Step sizes and saving rules (conf/record/default.yaml documents each field)."""
 
     step_lin: float = 0.05
-    step_ang: float = math.radians(5.0)
+    step_ang: float = 0.0872665  # 5 degrees, as conf/record/default.yaml writes it
     fine: float = 0.2
     exact_count: bool = True
     verify_on_save: bool = True
@@ -86,14 +88,7 @@ class RecordConfig:
     @classmethod
     def from_cfg(cls, cfg: Mapping) -> RecordConfig:
         """From the Hydra ``record`` group; an unknown key is a mistake, not ignored."""
-        fields = cls.__dataclass_fields__
-        unknown = sorted(set(cfg) - set(fields))
-        if unknown:
-            raise UsageError(f"record.{unknown[0]}: unknown setting (known: {', '.join(fields)})")
-        try:
-            return cls(**{k: type(getattr(cls, k))(cfg[k]) for k in fields if k in cfg})
-        except (TypeError, ValueError) as err:
-            raise UsageError(f"record: {err}") from None
+        return config_from_mapping(cls, cfg, "record", UsageError)
 
 
 Pose = tuple[float, float, float]
@@ -289,17 +284,21 @@ class RecordSession:
     """
 
     def __init__(self, scenes: Sequence[Scene], cfg: RecordConfig | None = None,
-                 out_dir: str | Path = "recordings", kernel_cfg=None,
+                 out_dir: str | Path = "recordings", scoring=None,
                  densifier_factory: Callable[[], object] | None = None, index: int = 0):
-        from geomjax.kernels import KernelConfig
+        from geomjax.scoring import ScoringConfig
 
         self.state = RecorderState(scenes, cfg, index)
         self.cfg = self.state.cfg
         self.out_dir = Path(out_dir)
-        self.kernel_cfg = kernel_cfg or KernelConfig()
+        self.scoring = scoring or ScoringConfig()
+        self.kernel_cfg = self.scoring.kernel_config()
         self._densifier_factory = densifier_factory
-        self._densifier = None
-        self._verifier = None
+        self._scorer = None
+        # Held while densifying/verifying: a V pressed during the background warm-up
+        # waits for it instead of racing it on the densifier's caches.
+        self._lock = threading.Lock()
+        self._warm_thread: threading.Thread | None = None
         self._arrays: dict[int, object] = {}
         # One padded shape for every scene of the session: the live check compiles once,
         # not again (seconds) whenever N/P reaches a scene with more vertices or walls.
@@ -332,31 +331,53 @@ class RecordSession:
     def check(self):
         """Densify + verify the recorded waypoints; the Plan, or None with a message."""
         from geomjax.plot import Plan, PlotError, complete_plans, verdict_text
-        from geomjax.verifier import Verifier
 
         state = self.state
         if not state.waypoints:
             state.message = "no waypoints to verify"
             return None
-        if self._verifier is None:
-            self._verifier = Verifier(self.kernel_cfg)
         plan = Plan(scene=state.scene, waypoints=np.asarray(state.waypoints), label="human")
         try:
-            plan = complete_plans([plan], self._verifier, self._get_densifier)[0]
-        except PlotError as err:
+            with self._lock:
+                plan = complete_plans([plan], self.scorer())[0]
+        except (PlotError, ValueError) as err:
             state.message = f"cannot verify: {err}"
+            return None
+        except ImportError as err:  # a trimmed build without the densifier
+            state.message = f"cannot verify: the densifier is not available ({err})"
             return None
         self.checked, self._checked_revision = plan, state.revision
         state.message = f"verdict: {verdict_text(plan.verdict)}"
         return plan
 
-    def _get_densifier(self):
-        if self._densifier is None:
-            from geomjax.plot import default_densifier
+    def scorer(self):
+        """The shared PlanScorer (geomjax.scoring), made on first use."""
+        if self._scorer is None:
+            from geomjax.scoring import PlanScorer
 
-            factory = self._densifier_factory or (lambda: default_densifier(self.kernel_cfg))
-            self._densifier = factory()
-        return self._densifier
+            densifier = self._densifier_factory() if self._densifier_factory else None
+            self._scorer = PlanScorer(self.scoring, densifier=densifier)
+        return self._scorer
+
+    def warm_up(self, background: bool = True) -> threading.Thread | None:
+        """Compile the densify + verify programs (and build this scene's lattice) before
+        the first V: a cold first verdict took about 45 s. In a daemon thread by default."""
+
+        def work() -> None:
+            scene = self.state.scene
+            mid = (np.asarray(scene.start) + np.asarray(scene.goal)) / 2
+            try:
+                with self._lock:
+                    self.scorer().score_plans(scene, [mid[None, :]])
+            except Exception:  # noqa: BLE001 - warming is best effort; V reports real errors
+                pass
+
+        if not background:
+            work()
+            return None
+        self._warm_thread = threading.Thread(target=work, name="narrowpass-warm-up", daemon=True)
+        self._warm_thread.start()
+        return self._warm_thread
 
     # -- saving ----------------------------------------------------------------------
 
@@ -425,9 +446,14 @@ class RecorderView:
         handler = getattr(manager, "key_press_handler_id", None)
         if handler is not None:
             fig.canvas.mpl_disconnect(handler)
-        self.ax = fig.add_axes((0.05, 0.2, 0.9, 0.72))
-        self.status = fig.text(0.05, 0.1, "", fontsize=9, family="monospace", va="top")
-        fig.text(0.05, 0.02, HELP, fontsize=7.5, color="0.35")
+        # Three bands, top to bottom: the scene, the 3-line status, the 2-line key help.
+        # The status hangs from its top edge and the help stands on the bottom edge, with
+        # room between them for both at their font sizes (they overlapped before).
+        self.ax = fig.add_axes((0.05, 0.27, 0.9, 0.68))
+        self.status = fig.text(0.05, 0.215, "", fontsize=9, family="monospace", va="top",
+                               gid="status")
+        self.help = fig.text(0.05, 0.015, HELP, fontsize=7.5, color="0.35", va="bottom",
+                             gid="help")
         self.cid = fig.canvas.mpl_connect("key_press_event", self.on_key)
         self.redraw()
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from geomjax.compose import compose
+from geomjax.compose import compose_command
 from geomjax.errors import UsageError
 from geomjax.record import RecordConfig, RecorderView, RecordSession, pick_gui_backend
 
@@ -12,9 +12,9 @@ from geomjax.record import RecordConfig, RecorderView, RecordSession, pick_gui_b
 def cmd_record(overrides: Sequence[str]) -> None:
     """Record demonstrations: scenes=FILE.jsonl [out=DIR start=0 ids=[...] record.*]."""
     from geomjax.scene import load_scenes
-    from geomjax.verifier import kernel_config
+    from geomjax.scoring import ScoringConfig
 
-    cfg = compose("record_cmd", overrides)
+    cfg = compose_command("record_cmd", overrides)
     if cfg.scenes is None:
         raise UsageError("missing required setting(s): scenes=...")
     scenes = load_scenes(cfg.scenes)
@@ -28,7 +28,7 @@ def cmd_record(overrides: Sequence[str]) -> None:
     if not scenes:
         raise UsageError(f"scenes={cfg.scenes}: the file holds no scenes")
     try:
-        kcfg = kernel_config(cfg.verifier, cfg.reward)
+        scoring = ScoringConfig.from_cfg(cfg)
     except ValueError as err:
         raise UsageError(str(err)) from None
     record_cfg = RecordConfig.from_cfg(cfg.record)
@@ -36,10 +36,8 @@ def cmd_record(overrides: Sequence[str]) -> None:
     if not 0 <= start < len(scenes):
         raise UsageError(f"start={start}: must be in 0..{len(scenes) - 1} ({len(scenes)} scenes)")
     pick_gui_backend(cfg.backend)  # before the session: no JAX compile for a window that cannot open
-    from geomjax.plot import default_densifier
-
-    session = RecordSession(scenes, record_cfg, cfg.out, kcfg, index=start,
-                            densifier_factory=lambda: default_densifier(kcfg, cfg.get("densify")))
+    session = RecordSession(scenes, record_cfg, cfg.out, scoring, index=start)
+    session.warm_up()  # compile densify + verify while the user places the first waypoints
     import matplotlib.pyplot as plt
 
     view = RecorderView(session)

@@ -11,13 +11,14 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 import numpy as np
 from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    StringConstraints,
     ValidationError,
     field_validator,
     model_validator,
@@ -106,7 +107,7 @@ class Scene(_Strict):
     """One planning problem; field names and meaning are DESIGN.md's contract."""
 
     id: str = Field(min_length=1)
-    split: Literal["id", "ood"]
+    split: Annotated[str, StringConstraints(min_length=1, max_length=64, pattern=r"^\S+$")]  # a free label: id, ood, val, lab-2026 ...
     workspace: Workspace
     obstacles: list[Rect]
     openings: list[Rect] = Field(min_length=1)

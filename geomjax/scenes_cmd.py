@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from geomjax.compose import compose, conf_path
+from geomjax.compose import compose_command, conf_path
 from geomjax.errors import UsageError
 
 
@@ -26,7 +26,7 @@ def cmd_scenes(overrides: Sequence[str]) -> None:
             raise UsageError(f"split={split}: no conf/scene_ranges/{split}.yaml "
                              f"(known: {', '.join(known)})")
         overrides.append(f"scene_ranges={split}")
-    cfg = compose("scenes_cmd", overrides)
+    cfg = compose_command("scenes_cmd", overrides)
     ranges = load_ranges(cfg.scene_ranges)
     n = int(cfg.n)
     if n < 0:

@@ -9,12 +9,11 @@ import pytest
 
 from geomjax.cli import main
 from geomjax.compose import scene_ranges
-from geomjax.densify import Densifier
 from geomjax.generator import generate_scenes, load_ranges
-from geomjax.kernels import KernelConfig
 from geomjax.scene import save_scenes
-from trainer.evaluate import EvalSettings, Scorer, evaluate, read_records
+from trainer.evaluate import EvalSettings, evaluate, read_records
 from trainer.policies import PolicyOutput, StraightPolicy, make_policy
+from trainer.scoring import Scorer
 
 
 @pytest.fixture(scope="module")
@@ -63,8 +62,7 @@ class CountingStraight(StraightPolicy):
 
 def test_resume_after_a_kill_keeps_records_and_drops_a_torn_line(scene_file, tmp_path):
     _, scenes = scene_file
-    kcfg = KernelConfig()
-    scorer = Scorer(kcfg, Densifier(kernel_cfg=kcfg))
+    scorer = Scorer()
     settings = EvalSettings(batch_size=2, figures=0)
     out = tmp_path / "straight"
     evaluate(CountingStraight(), scenes[:2], out, scorer, settings, progress=False)
@@ -103,8 +101,7 @@ class ScriptedText:
 
 def test_retries_carry_the_failure_note_and_are_kept_apart(scene_file, tmp_path):
     _, scenes = scene_file
-    kcfg = KernelConfig()
-    scorer = Scorer(kcfg, Densifier(kernel_cfg=kcfg))
+    scorer = Scorer()
     policy = ScriptedText()
     metrics = evaluate(policy, scenes[:2], tmp_path / "s", scorer,
                        EvalSettings(retries=2, figures=0), progress=False)

@@ -24,7 +24,7 @@ from geomjax.plot import (
     save_scene_grid,
 )
 from geomjax.scene import Scene
-from geomjax.verifier import Verifier
+from geomjax.scoring import PlanScorer
 
 BAR = [[-0.5, -0.1], [0.5, -0.1], [0.5, 0.1], [-0.5, 0.1]]
 
@@ -53,6 +53,9 @@ def line(a, b, step: float = 0.2) -> np.ndarray:
 class StraightDensifier:
     """Stand-in with the densifier's API: straight segments, every one marked planned."""
 
+    def densify_many(self, scene, waypoint_sets):
+        return [self.densify(scene, w) for w in waypoint_sets]
+
     def densify(self, scene, waypoints):
         poses = [np.asarray(scene.start), *np.asarray(waypoints).reshape(-1, 3), np.asarray(scene.goal)]
         states, segment = [poses[0]], [0]  # the start belongs to "segment 0" (DESIGN.md)
@@ -66,7 +69,7 @@ class StraightDensifier:
 
 @pytest.fixture(scope="module")
 def verifier():
-    return Verifier()
+    return PlanScorer()
 
 
 def failure_artists(ax):
@@ -121,7 +124,7 @@ def test_waypoints_are_densified_and_failure_names_the_waypoint(verifier, tmp_pa
     scene = tiny_scene()
     plans = [Plan(scene, waypoints=np.array([[3.0, 2.0, 0.0]]), label="through"),
              Plan(scene, waypoints=np.array([[3.0, 3.0, 0.0]]), label="wall")]
-    done = complete_plans(plans, verifier, StraightDensifier)
+    done = complete_plans(plans, PlanScorer(densifier=StraightDensifier()))
     assert done[0].verdict["feasible"] and done[0].segment is not None
     wall = done[1].verdict
     assert not wall["feasible"] and wall["first_fail_waypoint"] == 1
@@ -234,7 +237,7 @@ def test_real_densifier_through_cli(tmp_path):
     assert main(["plot", f"plans={path}", f"out={tmp_path / 'd.png'}"]) == 0
     from geomjax.plot_cmd import iter_plans
 
-    done = complete_plans(list(iter_plans(path)), Verifier())
+    done = complete_plans(list(iter_plans(path)), PlanScorer())
     assert all(p.states is not None and p.segment is not None for p in done)
     assert np.allclose(done[0].states[0], scene.start) and np.allclose(done[0].states[-1], scene.goal)
     assert not done[1].verdict["feasible"] and done[1].verdict.get("first_fail_waypoint") is not None

@@ -55,6 +55,9 @@ def tiny_scene(scene_id: str = "t-000001", goal_y: float = 2.0, k: int = 1) -> S
 class StraightDensifier:
     """Stand-in with the densifier's API: straight segments at 0.2 m per step."""
 
+    def densify_many(self, scene, waypoint_sets):
+        return [self.densify(scene, w) for w in waypoint_sets]
+
     def densify(self, scene, waypoints):
         poses = [np.asarray(scene.start), *np.asarray(waypoints).reshape(-1, 3), np.asarray(scene.goal)]
         states, segment = [poses[0]], [0]  # the start belongs to "segment 0" (DESIGN.md)

@@ -63,7 +63,7 @@ def test_good_scene_round_trips(tmp_path):
         (("start",), [0.1, 4.0, 0.0], "start: the object at this pose leaves the workspace"),
         (("goal",), [11.9, 2.0, 0.0], "goal: the object at this pose leaves the workspace"),
         (("limits", "max_step_lin"), -1.0, "field 'limits.max_step_lin'"),
-        (("split",), "train", "field 'split'"),
+        (("split",), "has space", "field 'split'"),  # a free label, but one word
         (("waypoints_per_opening",), 0, "field 'waypoints_per_opening'"),
         (("extra",), 1, "field 'extra': unknown field"),
     ],

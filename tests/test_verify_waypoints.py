@@ -8,7 +8,8 @@ import numpy as np
 
 from geomjax.cli import main
 from geomjax.scene import Scene
-from geomjax.verifier import Case, Verifier, iter_cases
+from geomjax.scoring import PlanScorer
+from geomjax.verifier import Case, Verifier, iter_plans
 
 BAR = [[-0.5, -0.1], [0.5, -0.1], [0.5, 0.1], [-0.5, 0.1]]
 
@@ -47,14 +48,17 @@ def test_verify_cli_densifies_waypoints_and_names_the_failing_waypoint(tmp_path)
     assert "first_fail_waypoint" in verdicts[3]  # the straight start -> goal line is searched
 
 
-def test_iter_cases_carries_segments_and_the_verifier_maps_them(tmp_path):
+def test_iter_plans_waypoints_carry_segments_and_the_verifier_maps_them(tmp_path):
     scene = wall_scene()
     cases = tmp_path / "c.jsonl"
     cases.write_text(json.dumps({"scene": scene.model_dump(mode="json"),
                                  "waypoints": [[3.0, 3.0, 0.0]]}) + "\n")
-    (_, _, case), = list(iter_cases(cases))
-    assert case.segment is not None and len(case.segment) == len(case.states)
+    (_, _, _, plan), = list(iter_plans(cases))
+    score, = PlanScorer().score_plans(scene, [plan])
+    case = Case(scene, score.states, score.dense.segment)
+    assert len(case.segment) == len(case.states)
     verdict, = Verifier().verify([case])
+    assert verdict == score.verdict
     assert verdict["first_fail_waypoint"] == int(case.segment[verdict["first_fail_state"]])
     bare, = Verifier().verify([Case(scene, np.array([scene.start, scene.start]))])
     assert "first_fail_waypoint" not in bare

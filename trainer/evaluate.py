@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from geomjax.config import config_from_mapping
 from geomjax.errors import UsageError
 from geomjax.scene import Scene
 from trainer.metrics import compute_metrics, markdown_table
@@ -39,7 +40,7 @@ from trainer.policies import Policy, PolicyOutput
 
 @dataclass(frozen=True)
 class EvalSettings:
-    """The ``eval`` config group (conf/eval/default.yaml), checked."""
+    """The ``eval`` config group (conf/eval/default.yaml documents every field)."""
 
     batch_size: int = 8
     retries: int = 0
@@ -49,82 +50,30 @@ class EvalSettings:
     tolerant_parse: bool = False
     label: str | None = None
 
+    def __post_init__(self) -> None:
+        if self.batch_size < 1:
+            raise ValueError(f"eval.batch_size={self.batch_size}: must be >= 1")
+        for name in ("retries", "figures"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"eval.{name}={getattr(self, name)}: must be >= 0")
+        if self.limit is not None and self.limit < 0:
+            raise ValueError(f"eval.limit={self.limit}: must be >= 0 or null")
+
     @classmethod
     def from_cfg(cls, cfg: Mapping | None) -> EvalSettings:
-        data = dict(cfg or {})
-        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
-        if unknown:
-            raise UsageError(f"eval.{unknown[0]}: unknown setting")
-        out = cls(**data)
-        for name in ("batch_size",):
-            if int(getattr(out, name)) < 1:
-                raise UsageError(f"eval.{name}={getattr(out, name)}: must be >= 1")
-        for name in ("retries", "figures"):
-            if int(getattr(out, name)) < 0:
-                raise UsageError(f"eval.{name}={getattr(out, name)}: must be >= 0")
-        if out.limit is not None and int(out.limit) < 0:
-            raise UsageError(f"eval.limit={out.limit}: must be >= 0 or null")
-        return out
+        return config_from_mapping(cls, cfg, "eval", UsageError)
 
 
 def _round(a: np.ndarray | None, decimals: int = 5) -> list | None:
     return None if a is None else np.round(np.asarray(a, float), decimals).tolist()
 
 
-class Scorer:
-    """Parse, densify and verify the outputs of one batch (shared densifier and caches)."""
-
-    def __init__(self, kernel_cfg, densifier, prompts=None, tolerant: bool = False):
-        self.kernel_cfg = kernel_cfg
-        self.densifier = densifier
-        self.prompts = prompts
-        self.tolerant = tolerant
-
-    def expected_rows(self, scene: Scene) -> int:
-        return scene.waypoints_per_opening * len(scene.openings)
-
-    def score(self, scene: Scene, out: PolicyOutput) -> tuple[dict, np.ndarray | None]:
-        """(attempt record, dense states or None) of one output."""
-        from geomjax.densify import verify_dense
-
-        att = {"answer": out.text, "parse_ok": None, "parse_reason": None, "parse_detail": None,
-               "waypoints": None, "verdict": None, "reason": out.reason,
-               "plan_seconds": round(out.plan_seconds, 6), "info": out.info}
-        waypoints, states, dense = out.waypoints, out.states, None
-        if out.text is not None:
-            from trainer.parsing import parse_waypoints
-
-            parsed = parse_waypoints(out.text, self.expected_rows(scene), tolerant=self.tolerant)
-            att["parse_ok"] = parsed.ok
-            att["parse_reason"] = None if parsed.ok else str(parsed.reason)
-            att["parse_detail"] = parsed.detail or None
-            waypoints = parsed.waypoints if parsed.ok else None
-        elif waypoints is not None or states is not None:
-            att["parse_ok"] = True  # a plan was returned (Parse % of non-text policies)
-        else:
-            att["parse_ok"] = False
-        if waypoints is not None:
-            att["waypoints"] = _round(waypoints)
-            dense = self.densifier.densify(scene, np.asarray(waypoints, float))
-            states = dense.states
-        if states is not None:
-            att["verdict"] = verify_dense(scene, [dense if dense is not None else states],
-                                          self.kernel_cfg)[0]
-        return att, states
-
-    def note(self, scene: Scene, att: Mapping) -> str:
-        """The failure note of an attempt, as failure-driven SFT writes it."""
-        from trainer.prompts import failure_note
-
-        if self.prompts is not None:  # the configured note texts (prompt.notes)
-            failure_note = self.prompts.failure_note  # noqa: N806
-        n = self.expected_rows(scene)
-        if att.get("answer") is not None and not att.get("parse_ok"):
-            return failure_note(parse_reason=att.get("parse_reason") or "unparsed")
-        verdict = att.get("verdict")
-        if verdict is None:
-            return failure_note(parse_reason=att.get("reason") or "no plan")
-        return failure_note(verdict, n_waypoints=n)
+def attempt_record(answer, out: PolicyOutput) -> dict:
+    """An evaluation attempt: the scored answer's JSON plus the policy's own fields."""
+    att = answer.to_json()
+    att.pop("reason", None)
+    att.update({"reason": out.reason, "plan_seconds": round(out.plan_seconds, 6), "info": out.info})
+    return att
 
 
 def read_records(path: Path) -> list[dict]:
@@ -153,7 +102,7 @@ def _batches(items: Sequence, size: int) -> Iterator[Sequence]:
         yield items[i:i + size]
 
 
-def evaluate(policy: Policy, scenes: Sequence[Scene], out_dir: Path, scorer: Scorer,
+def evaluate(policy: Policy, scenes: Sequence[Scene], out_dir: Path, scorer,
              settings: EvalSettings, *, progress: bool = True, log=print) -> dict:
     """Evaluate ``policy`` on ``scenes`` into ``out_dir`` (resumable); returns the metrics."""
     from tqdm import tqdm
@@ -176,16 +125,18 @@ def evaluate(policy: Policy, scenes: Sequence[Scene], out_dir: Path, scorer: Sco
             notes: list[str | None] = [None] * len(batch)
             for round_ in range(settings.retries + 1):
                 outs = policy.answer([batch[i] for i in pending], [notes[i] for i in pending])
+                # One scoring call per round: the batch's plans in one kernel call.
+                scored = scorer.score_outputs([(batch[i], [out]) for i, out in
+                                               zip(pending, outs, strict=True)])
                 still = []
-                for i, out in zip(pending, outs, strict=True):
-                    att, states = scorer.score(batch[i], out)
+                for i, out, (answer,) in zip(pending, outs, scored, strict=True):
+                    att = attempt_record(answer, out)
                     att["note"] = notes[i]
                     attempts[i].append(att)
                     if round_ == 0:
-                        first_states[i] = states
-                    feasible = bool(att["verdict"] and att["verdict"]["feasible"])
-                    if not feasible and policy.kind == "text":
-                        notes[i] = scorer.note(batch[i], att)
+                        first_states[i] = answer.states
+                    if not answer.feasible and policy.kind == "text":
+                        notes[i] = answer.note(scorer.prompts)
                         still.append(i)
                 pending = still
                 if not pending:
@@ -197,6 +148,7 @@ def evaluate(policy: Policy, scenes: Sequence[Scene], out_dir: Path, scorer: Sco
                           "label": out_dir.name,
                           "answer": first["answer"], "parse_reason": first["parse_reason"],
                           "waypoints": first["waypoints"], "verdict": first["verdict"],
+                          "reward": first["reward"],
                           "seconds": round(per_scene, 6), "attempts": attempts[i],
                           "scene": scene.model_dump(mode="json")}
                 if settings.save_states and first_states[i] is not None:
@@ -213,7 +165,7 @@ def evaluate(policy: Policy, scenes: Sequence[Scene], out_dir: Path, scorer: Sco
     metrics["policy"] = policy.name
     _write_json(out_dir / "metrics.json", metrics)
     if settings.figures:
-        _figures(records, out_dir, settings.figures, log)
+        _figures(records, out_dir, settings.figures, log, scorer.plans)
     return metrics
 
 
@@ -223,7 +175,7 @@ def _write_json(path: Path, data) -> None:
     tmp.replace(path)
 
 
-def _figures(records: list[dict], out_dir: Path, n: int, log) -> None:
+def _figures(records: list[dict], out_dir: Path, n: int, log, plan_scorer=None) -> None:
     """Best and worst scenes by reward (first attempt), drawn with their verdicts."""
     from geomjax.plot import Plan, complete_plans, save_plan_grid
     from geomjax.scene import parse_scene
@@ -240,7 +192,7 @@ def _figures(records: list[dict], out_dir: Path, n: int, log) -> None:
                       label=f"{r['policy']} {r['scene_id']}")
                  for r in chosen]
         try:
-            plans = complete_plans(plans)
+            plans = complete_plans(plans, scorer=plan_scorer)
             path = save_plan_grid(plans, out_dir / f"{name}.png", columns=min(3, len(plans)))
             log(f"figure: {path}")
         except Exception as err:  # noqa: BLE001 - a figure must not lose an evaluation

@@ -11,12 +11,13 @@ verdicts:
 * C1..C4 %: the first violation of the verdict is out_of_workspace / collision /
   swept_collision / step_size, as a share of *all* scenes of the group (so Success +
   C1..C4 + the unparsed share is 100).
-* OOD Success %: Success % of the scenes whose ``split`` is ``ood``.
+* OOD Success %: Success % of the scenes whose ``split`` label is ``ood``.
 * Reward: mean and (population) standard deviation over the scenes, 0 for no plan.
 * Wall time per scene: the harness's wall clock per scene (policy + parse + densify +
   verify), mean.
 
-Every group of the records' ``split`` values is reported, plus ``all``. With verifier-
+``split`` is a free label (``id``, ``ood``, ``val``, a user's own): every label present is
+reported as its own group, plus ``all``. With verifier-
 feedback retries the single-shot numbers come from the first attempt and the retry
 numbers (``*_retries``) from the last; the two are never mixed.
 """
@@ -58,7 +59,12 @@ def group_metrics(records: Sequence[Mapping], which: str = "first") -> dict:
             success += 1
         if verdict is not None and verdict.get("violation") in VIOLATION_COLUMNS:
             counts[VIOLATION_COLUMNS[verdict["violation"]]] += 1
-        rewards.append(float(verdict["reward"]) if verdict is not None else 0.0)
+        # The scorer decided the reward (0 for an unparsed answer or no plan); records
+        # written before it carried one fall back to the verdict's.
+        reward = att.get("reward")
+        if reward is None:
+            reward = verdict["reward"] if verdict is not None else 0.0
+        rewards.append(float(reward))
         if rec.get("seconds") is not None:
             seconds.append(float(rec["seconds"]))
     mean = sum(rewards) / n if n else None

@@ -1,0 +1,99 @@
+"""One typed reader for every config group: frozen dataclasses from Hydra mappings.
+
+Every group (verifier, reward, densify, expert, baselines, eval, record, prompt ...) is a
+frozen dataclass whose field annotations fix the types and whose field defaults are the
+only place defaults are written (tests hold the YAML files equal to them). A typo in a
+YAML file or an override fails with ``group.field`` named; a string never turns into a
+bool by accident (``"false"`` is rejected for a bool field, not read as ``True``).
+"""
+
+from __future__ import annotations
+
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import fields
+from functools import cache
+
+
+@cache
+def _hints(cls) -> dict[str, object]:
+    return typing.get_type_hints(cls)
+
+
+def _convert(value, hint):
+    """``value`` as type ``hint``, or TypeError/ValueError. Understood: bool, int, float,
+    str, X | None, tuple[X, ...], Mapping / dict (kept as a plain dict)."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(hint)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _convert(value, arg)
+            except (TypeError, ValueError) as err:
+                errors.append(err)
+        raise TypeError(errors[0] if errors else "no type matched")
+    if origin is tuple:
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+            raise TypeError("expected a list")
+        item = typing.get_args(hint)[0]
+        return tuple(_convert(v, item) for v in value)
+    if origin in (Mapping, dict) or hint in (Mapping, dict) or origin is typing.Mapping:
+        if not hasattr(value, "items"):
+            raise TypeError("expected a mapping")
+        return {str(k): v for k, v in value.items()}
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise TypeError("expected true or false")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or isinstance(value, str) or float(value) != int(value):
+            raise TypeError("expected an integer")
+        return int(value)
+    if hint is float:
+        if isinstance(value, bool) or isinstance(value, str):
+            raise TypeError("expected a number")
+        return float(value)
+    if hint is str:
+        if isinstance(value, (bool, int, float)) or value is None:
+            raise TypeError("expected a string")
+        return str(value)
+    if hint is typing.Any or hint is object:
+        return value
+    raise TypeError(f"unsupported config type {hint!r}")
+
+
+def config_from_mapping(cls, cfg: Mapping | None, group: str, error: type[Exception] = ValueError):
+    """``cls(**cfg)`` with unknown keys and ill-typed values raising ``error`` naming
+    ``group.field``; the dataclass's own ``__post_init__`` checks (ranges) follow and
+    their ValueError is re-raised as ``error`` too."""
+    if cfg is None:
+        return cls()
+    data = dict(cfg.items())
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise error(f"{group}.{unknown[0]}: unknown setting (known: {', '.join(sorted(known))})")
+    hints = _hints(cls)
+    typed = {}
+    for name, value in data.items():
+        try:
+            typed[name] = _convert(value, hints[name])
+        except (TypeError, ValueError):
+            raise error(f"{group}.{name}: bad value {value!r} (expected {_describe(hints[name])})") from None
+    try:
+        return cls(**typed)
+    except ValueError as err:
+        if isinstance(err, error):
+            raise
+        raise error(str(err)) from None
+
+
+def _describe(hint) -> str:
+    text = str(hint).replace("typing.", "").replace("<class '", "").replace("'>", "")
+    return {"bool": "true or false", "int": "an integer", "float": "a number"}.get(text, text)

@@ -1,0 +1,201 @@
+"""The automatic expert: whole-scene plans turned into K waypoints per opening.
+
+DESIGN.md "Demonstrations": the expert plans each scene as a whole, start to goal through
+every opening in one A* run on the densifier's SE(2) lattice, so the pose in which the
+object leaves one opening is one from which the next can be reached. From that dense path
+it extracts exactly K = ``waypoints_per_opening`` waypoints per opening (entry before the
+wall, inside, exit after it; more or fewer evenly spread for other K), rounds them as they
+will be written in text, and keeps them only if densifying and verifying those rounded
+waypoints (exact collision mode) is feasible. Where the first extraction fails, it tries
+other entry/exit distances, then a second search; a scene it cannot solve is returned with
+the reason, never dropped silently.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from geomjax.config import config_from_mapping
+from geomjax.densify import DenseTrajectory, Densifier, verify_dense
+from geomjax.scene import Scene
+
+# Failure reasons (stable strings: the demos manifest counts them).
+NO_PATH = "no path within budget"
+NO_CONNECTION = "start or goal has no free lattice neighbour"
+MISSES_OPENING = "path does not pass through every opening"
+TOO_SHORT = "path too short to place K waypoints per opening"
+NOT_FEASIBLE = "waypoints not feasible after densify"
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """Expert options: conf/expert/default.yaml documents every field."""
+
+    max_expansions: int = 60000
+    heuristic_weights: tuple[float, ...] = (1.5, 1.0)
+    entry_distances: tuple[float, ...] = (1.0, 0.7, 1.3, 0.45)
+    opening_tolerance: float = 0.05
+    decimals: int = 4
+    verify_collision: str = "exact"
+    dtype: str = "float32"
+
+    def __post_init__(self) -> None:
+        if int(self.max_expansions) != self.max_expansions or self.max_expansions < 1:
+            raise ValueError(f"expert.max_expansions must be an integer >= 1, got {self.max_expansions!r}")
+        if not self.heuristic_weights or any(not w >= 1.0 for w in self.heuristic_weights):
+            raise ValueError(f"expert.heuristic_weights must be a non-empty list of numbers >= 1, got {self.heuristic_weights!r}")
+        if not self.entry_distances or any(not d > 0 for d in self.entry_distances):
+            raise ValueError(f"expert.entry_distances must be a non-empty list of numbers > 0, got {self.entry_distances!r}")
+        if not self.opening_tolerance >= 0:
+            raise ValueError(f"expert.opening_tolerance must be >= 0, got {self.opening_tolerance!r}")
+        if int(self.decimals) != self.decimals or not 1 <= self.decimals <= 12:
+            raise ValueError(f"expert.decimals must be an integer in [1, 12], got {self.decimals!r}")
+        if self.verify_collision not in ("exact", "vertex"):
+            raise ValueError(f"expert.verify_collision must be exact or vertex, got {self.verify_collision!r}")
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"expert.dtype must be float32 or float64, got {self.dtype!r}")
+
+    @classmethod
+    def from_cfg(cls, cfg: Mapping | None) -> ExpertConfig:
+        """From a mapping (the Hydra ``expert`` group); unknown keys name themselves."""
+        return config_from_mapping(cls, cfg, "expert")
+
+
+@dataclass(frozen=True, eq=False)
+class ExpertResult:
+    """What the expert made of one scene; ``reason`` says why when ``ok`` is False."""
+
+    ok: bool
+    waypoints: np.ndarray | None
+    dense: DenseTrajectory | None
+    reason: str | None
+    seconds: float
+    expansions: int
+    verdict: dict | None = None
+    attempts: int = 0
+
+
+def extract_indices(states: np.ndarray, scene: Scene, entry_distance: float,
+                    tolerance: float) -> tuple[list[int] | None, str | None]:
+    """Dense indices of K waypoints per opening, in order, or (None, reason).
+
+    Per opening: "inside" is the state whose centre is nearest the opening rectangle
+    (nearest its centre among those inside); "entry" the last state before it whose
+    centre is at least ``entry_distance`` object radii from the rectangle, "exit" the first
+    after it. Consecutive openings never share states: where the exit of one would pass the
+    entry of the next, both move to the middle between the two "inside" states.
+    """
+    verts = np.asarray(scene.object.vertices, dtype=np.float64)
+    radius = float(np.sqrt((verts ** 2).sum(1)).max())
+    reach = entry_distance * radius
+    xy = states[:, :2]
+    n = len(states)
+    spans = []
+    lo = 1
+    for rect in scene.openings:
+        dx = np.maximum(np.maximum(rect.x[0] - xy[:, 0], xy[:, 0] - rect.x[1]), 0.0)
+        dy = np.maximum(np.maximum(rect.y[0] - xy[:, 1], xy[:, 1] - rect.y[1]), 0.0)
+        dist = np.hypot(dx, dy)
+        cand = np.arange(lo, n - 1)
+        if len(cand) == 0:
+            return None, TOO_SHORT
+        best = float(dist[cand].min())
+        if best > tolerance:
+            return None, MISSES_OPENING
+        near = cand[dist[cand] <= best + 1e-12]
+        centre = np.array([(rect.x[0] + rect.x[1]) / 2, (rect.y[0] + rect.y[1]) / 2])
+        inside = int(near[np.argmin(np.hypot(*(xy[near] - centre).T))])
+        before = np.flatnonzero(dist[:inside] >= reach)
+        after = inside + 1 + np.flatnonzero(dist[inside + 1:] >= reach)
+        entry = int(before[-1]) if len(before) else 0
+        exit_ = int(after[0]) if len(after) else n - 1
+        spans.append([entry, inside, exit_])
+        lo = inside + 1
+    for a, b in zip(spans, spans[1:], strict=False):
+        if a[2] >= b[0]:
+            mid = (a[1] + b[1]) // 2
+            a[2] = min(a[2], mid)
+            b[0] = max(b[0], mid + 1)
+    k = scene.waypoints_per_opening
+    out: list[int] = []
+    for entry, inside, exit_ in spans:
+        entry = max(entry, 1)  # waypoints are never the start or the goal themselves
+        exit_ = min(exit_, n - 2)
+        if not entry <= inside <= exit_:
+            return None, TOO_SHORT
+        if k == 1:
+            picks = [inside]
+        else:
+            picks = [int(round(v)) for v in np.linspace(entry, exit_, k)]
+            if k % 2 == 1:
+                picks[k // 2] = inside
+        out.extend(picks)
+    if any(b <= a for a, b in zip(out, out[1:], strict=False)) or (out and out[0] < 1):
+        return None, TOO_SHORT
+    return out, None
+
+
+class Expert:
+    """Whole-scene planner + waypoint extraction on a (shared) densifier's lattice."""
+
+    def __init__(self, cfg: ExpertConfig | None = None, densifier: Densifier | None = None):
+        self.cfg = cfg or ExpertConfig()
+        self.densifier = densifier or Densifier()
+        self.verify_cfg = replace(self.densifier.kernel_cfg, collision=self.cfg.verify_collision)
+
+    def plan(self, scene: Scene, heuristic_weight: float):
+        """One whole-scene A* run: (dense path states or None, expansions, reason)."""
+        lat = self.densifier.lattice(scene)
+        start, goal = np.asarray(scene.start, np.float64), np.asarray(scene.goal, np.float64)
+        src, dst = lat.connections([(start, True), (goal, False)])
+        if not src or not dst:
+            return None, 0, NO_CONNECTION
+        window = (0, lat.nx - 1, 0, lat.ny - 1)
+        result = lat.search(src, dst, goal, window, self.cfg.max_expansions, heuristic_weight)
+        if result.path is None:
+            return None, result.expansions, NO_PATH
+        return np.vstack([start, lat.poses(result.path), goal]), result.expansions, None
+
+    def solve(self, scene: Scene) -> ExpertResult:
+        """Plan, extract, densify and verify; the first feasible extraction wins."""
+        t0 = time.perf_counter()
+        expansions, attempts = 0, 0
+        reason = None
+        for weight in self.cfg.heuristic_weights:
+            path, used, why = self.plan(scene, weight)
+            expansions += used
+            if path is None:
+                reason = reason if reason == NOT_FEASIBLE else why
+                continue
+            candidates, seen = [], set()
+            for dist in self.cfg.entry_distances:
+                idx, why = extract_indices(path, scene, dist, self.cfg.opening_tolerance)
+                if idx is None:
+                    reason = reason if reason == NOT_FEASIBLE else why
+                    continue
+                wps = np.round(path[idx], self.cfg.decimals) + 0.0  # + 0.0: no -0.0 in JSON
+                key = wps.tobytes()
+                if key not in seen:
+                    seen.add(key)
+                    candidates.append(wps)
+            if not candidates:
+                continue
+            # The first extraction usually works; the alternatives go as one batch after it.
+            for group in (candidates[:1], candidates[1:]):
+                if not group:
+                    continue
+                denses = self.densifier.densify_many(scene, group)
+                verdicts = verify_dense(scene, denses, self.verify_cfg, dtype=self.cfg.dtype)
+                attempts += len(group)
+                expansions += sum(d.expansions for d in denses)
+                for wps, dense, verdict in zip(group, denses, verdicts, strict=True):
+                    if verdict["feasible"]:
+                        return ExpertResult(True, wps, dense, None, time.perf_counter() - t0,
+                                            expansions, verdict, attempts)
+            reason = NOT_FEASIBLE
+        return ExpertResult(False, None, None, reason or NO_PATH, time.perf_counter() - t0,
+                            expansions, None, attempts)

@@ -1,0 +1,37 @@
+"""``narrowpass scenes split=id n=500 seed=0 out=FILE.jsonl``: generate a scene set."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from geomjax.compose import compose_command, conf_path
+from geomjax.errors import UsageError
+
+
+def cmd_scenes(overrides: Sequence[str]) -> None:
+    """Generate a scene set: split=<range file> n=... seed=... out=FILE.jsonl.
+
+    ``split=NAME`` picks ``conf/scene_ranges/NAME.yaml`` unless ``scene_ranges=`` is given.
+    """
+    from tqdm import tqdm
+
+    from geomjax.generator import generate_scenes, load_ranges
+    from geomjax.scene import save_scenes
+
+    overrides = list(overrides)
+    split = next((o.split("=", 1)[1] for o in overrides if o.startswith("split=")), None)
+    if split is not None and not any(o.startswith("scene_ranges=") for o in overrides):
+        if not conf_path("scene_ranges", f"{split}.yaml").exists():
+            known = sorted(p.stem for p in conf_path("scene_ranges").glob("*.yaml"))
+            raise UsageError(f"split={split}: no conf/scene_ranges/{split}.yaml "
+                             f"(known: {', '.join(known)})")
+        overrides.append(f"scene_ranges={split}")
+    cfg = compose_command("scenes_cmd", overrides)
+    ranges = load_ranges(cfg.scene_ranges)
+    n = int(cfg.n)
+    if n < 0:
+        raise UsageError(f"n={n}: must be >= 0")
+    scenes = tqdm(generate_scenes(ranges, cfg.objects, n, int(cfg.seed)), total=n,
+                  desc=f"scenes {ranges.split}", unit="scene", disable=n < 50)
+    count = save_scenes(scenes, cfg.out)
+    print(f"wrote {count} {ranges.split} scenes to {cfg.out}")

@@ -1,0 +1,11 @@
+# `narrowpass demo`: the main job at reduced scale on the CPU (a few minutes).
+out: demo_out            # folder for every file the demo writes
+n_train: 4               # expert demonstrations (ID)
+n_eval_id: 2             # ID evaluation scenes
+n_eval_ood: 2            # OOD evaluation scenes
+jobs: 2                  # worker processes for the expert
+policies: [expert, straight, prm_subgoal]  # evaluated side by side on every evaluation scene
+llm_scenes: 2            # the base SmolLM2 (policy=llm) on the first N scenes (0: skip it)
+figures: 1               # best / worst scenes drawn per policy
+plot_scenes: 4           # scenes in scenes.png
+compare_scenes: 2        # scenes in comparison.png (every policy's plan side by side)

@@ -1,0 +1,2 @@
+# policy=expert (trainer/policies.py)
+name: expert               # the policy's registry name

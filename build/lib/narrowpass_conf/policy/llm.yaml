@@ -1,0 +1,2 @@
+# policy=llm (trainer/policies.py)
+name: llm               # the policy's registry name

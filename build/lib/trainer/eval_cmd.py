@@ -1,0 +1,54 @@
+"""``narrowpass eval policy=... scenes=FILE.jsonl out=DIR``: Table-1 evaluation of a policy.
+
+``-m policy=expert,straight,prm_subgoal`` evaluates several policies into the same DIR
+(see :func:`geomjax.cli.main`); the table is rewritten after each, so it always holds
+one row per policy folder in DIR.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from geomjax.compose import compose_command
+from geomjax.errors import UsageError
+
+
+def cmd_eval(overrides: Sequence[str]) -> None:
+    """Evaluate a policy: policy=... scenes=FILE.jsonl out=DIR [eval.*, model.*, ...]."""
+    from omegaconf import OmegaConf
+
+    from trainer.evaluate import EvalSettings, evaluate, load_eval_scenes, write_table
+    from trainer.policies import make_policy
+    from trainer.scoring import scorer_from_cfg
+
+    cfg = compose_command("eval_cmd", overrides)
+    if cfg.scenes is None:
+        raise UsageError("missing required setting: scenes=FILE.jsonl")
+    settings = EvalSettings.from_cfg(cfg.eval)
+    try:
+        scorer = scorer_from_cfg(cfg, tolerant_parse=settings.tolerant_parse)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    scenes = load_eval_scenes(cfg.scenes, settings.limit)
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    name = str(cfg.policy.name)
+    dtype = scorer.cfg.verifier.dtype  # one dtype: the verifier's, for the expert too
+    policy_cfg = {"expert": {**(plain.get("expert") or {}), "dtype": dtype},
+                  "planner": plain["policy"].get("planner"),
+                  "prompt": plain.get("prompt"), "model": plain.get("model"),
+                  "generation": plain.get("generation")}
+    policy = make_policy(name, policy_cfg, densifier=scorer.plans.densifier,
+                         kernel_cfg=scorer.plans.kernel_cfg)
+    label = settings.label or policy.name
+    if "/" in label or label in ("", ".", ".."):
+        raise UsageError(f"eval.label={label!r}: must be a plain folder name")
+    root = Path(cfg.out)
+    metrics = evaluate(policy, scenes, root / label, scorer, settings,
+                       progress=sys.stderr.isatty())
+    table = write_table(root)
+    allm = metrics["by_split"]["all"]
+    print(f"{label}: {allm['n']} scenes, success {allm['success_pct']:.1f}%, reward "
+          f"{allm['reward_mean']:.3f} ± {allm['reward_std']:.3f} -> {root / label}")
+    print(table.read_text(), end="")

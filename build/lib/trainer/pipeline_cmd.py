@@ -1,0 +1,62 @@
+"""``narrowpass demo``: the main job at reduced scale on the CPU.
+
+A newcomer's first run, touching every part that exists, at a scale of minutes:
+
+1. data sets (``narrowpass demos``): expert demonstrations on ID scenes, and ID + OOD
+   evaluation scenes, with the manifest;
+2. the Table-1 evaluation (``narrowpass eval -m``) of the expert, the straight line and
+   the sub-goal PRM on the evaluation scenes, and of the base SmolLM2 model on the first
+   few (it answers at tens of tokens per second on a CPU);
+3. figures: the scenes, and the policies' plans side by side.
+
+Every step is the real command with small sizes, so what it prints is what the full
+runs print.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from geomjax.errors import UsageError
+
+
+def _run(argv: list[str]) -> None:
+    from geomjax.cli import main
+
+    print(f"\n$ narrowpass {' '.join(argv)}", flush=True)
+    if main(argv) != 0:
+        raise UsageError(f"demo step failed: narrowpass {' '.join(argv)}")
+
+
+def cmd_demo(overrides) -> Path:
+    """Run the reduced-scale demo: data sets, Table-1 evaluation, figures."""
+    from geomjax.compose import compose
+
+    cfg = compose("demo_cmd", overrides)
+    out = Path(cfg.out)
+    data = out / "data"
+    _run(["demos", f"out={data}", f"n_train={int(cfg.n_train)}", f"n_eval_id={int(cfg.n_eval_id)}",
+          f"n_eval_ood={int(cfg.n_eval_ood)}", f"jobs={int(cfg.jobs)}"])
+    mixed = data / "eval_all.jsonl"
+    with mixed.open("w") as handle:
+        for name in ("eval_id.jsonl", "eval_ood.jsonl"):
+            handle.write((data / name).read_text())
+    common = [f"scenes={mixed}", f"out={out / 'eval'}", f"eval.figures={int(cfg.figures)}",
+              "eval.save_states=true"]
+    _run(["eval", "-m", f"policy={','.join(cfg.policies)}", *common])
+    if int(cfg.llm_scenes) > 0:  # the base model is slow on a CPU: a few scenes only
+        _run(["eval", "policy=llm", f"eval.limit={int(cfg.llm_scenes)}", "eval.batch_size=1",
+              *common])
+    _run(["plot", f"scenes={mixed}", f"out={out / 'scenes.png'}", f"n={int(cfg.plot_scenes)}"])
+    shown = list(cfg.policies) + (["llm"] if int(cfg.llm_scenes) > 0 else [])
+    plans = [str(out / "eval" / p / "scenes.jsonl") for p in shown]
+    ids = [json.loads(line)["scene"]["id"]
+           for line in mixed.read_text().splitlines()[: min(int(cfg.compare_scenes),
+                                                            max(1, int(cfg.llm_scenes)))]]
+    _run(["plot", f"plans=[{','.join(plans)}]", f"ids=[{','.join(ids)}]",
+          f"out={out / 'comparison.png'}"])
+    table = out / "eval" / "table.md"
+    print(f"\nTable ({table}):\n")
+    print(table.read_text())
+    return table

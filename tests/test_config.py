@@ -1,0 +1,48 @@
+"""One typed reader for every config group: YAML defaults equal the dataclass defaults,
+and a string never becomes a bool or a number."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import pytest
+
+from geomjax.compose import load_yaml
+from geomjax.config import config_from_mapping
+from geomjax.errors import UsageError
+from geomjax.record import RecordConfig
+from geomjax.verifier import RewardConfig, VerifierConfig
+from trainer.evaluate import EvalSettings
+
+
+@pytest.mark.parametrize("cls, path", [(VerifierConfig, ("verifier", "default.yaml")),
+                                       (RewardConfig, ("reward", "default.yaml")),
+                                       (EvalSettings, ("eval", "default.yaml")),
+                                       (RecordConfig, ("record", "default.yaml"))])
+def test_yaml_defaults_are_the_dataclass_defaults(cls, path):
+    yaml = load_yaml(*path)
+    assert set(yaml) == set(asdict(cls()))
+    assert cls.from_cfg(yaml) == cls()
+
+
+@pytest.mark.parametrize("cls, group, key, value", [
+    (RecordConfig, "record", "exact_count", "false"),
+    (RecordConfig, "record", "every", "2"),
+    (VerifierConfig, "verifier", "cost_substeps", "no"),
+    (VerifierConfig, "verifier", "substeps", 2.5),
+    (RewardConfig, "reward", "alpha", True),
+    (EvalSettings, "eval", "save_states", 1),
+    (EvalSettings, "eval", "label", 3),
+])
+def test_ill_typed_values_are_rejected_naming_the_field(cls, group, key, value):
+    with pytest.raises((ValueError, UsageError), match=rf"{group}\.{key}: bad value"):
+        cls.from_cfg({key: value})
+
+
+def test_optional_and_unknown_fields():
+    assert EvalSettings.from_cfg({"limit": None, "label": "sft"}).label == "sft"
+    assert EvalSettings.from_cfg({"limit": 3}).limit == 3
+    with pytest.raises(UsageError, match="eval.bogus: unknown setting"):
+        EvalSettings.from_cfg({"bogus": 1})
+    with pytest.raises(ValueError, match="verifier.dtype must be float32 or float64"):
+        config_from_mapping(VerifierConfig, {"dtype": "float16"}, "verifier")
