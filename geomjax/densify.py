@@ -28,8 +28,8 @@ import numpy as np
 from geomjax.config import config_from_mapping
 from geomjax.kernels import KernelConfig
 from geomjax.lattice import LatticeConfig, LatticeTooLarge, SceneLattice
-from geomjax.scene import Scene
 from geomjax.runtime import require_dtype
+from geomjax.scene import Scene
 from geomjax.se2 import interpolate
 
 
