@@ -447,13 +447,17 @@ class RecorderView:
         if handler is not None:
             fig.canvas.mpl_disconnect(handler)
         # Three bands, top to bottom: the scene, the 3-line status, the 2-line key help.
-        # The status hangs from its top edge and the help stands on the bottom edge, with
-        # room between them for both at their font sizes (they overlapped before).
+        # Both texts stand on their bottom edge; the status sits a fixed number of points
+        # above the help (its two lines at 7.5 pt), so they never overlap whatever the
+        # window size (they did with figure-fraction positions).
+        from matplotlib.transforms import offset_copy
+
         self.ax = fig.add_axes((0.05, 0.27, 0.9, 0.68))
-        self.status = fig.text(0.05, 0.215, "", fontsize=9, family="monospace", va="top",
-                               gid="status")
         self.help = fig.text(0.05, 0.015, HELP, fontsize=7.5, color="0.35", va="bottom",
                              gid="help")
+        above_help = offset_copy(fig.transFigure, fig=fig, y=2 * 7.5 * 1.4 + 4, units="points")
+        self.status = fig.text(0.05, 0.015, "", fontsize=9, family="monospace", va="bottom",
+                               gid="status", transform=above_help)
         self.cid = fig.canvas.mpl_connect("key_press_event", self.on_key)
         self.redraw()
 

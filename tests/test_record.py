@@ -276,3 +276,24 @@ def test_opens_a_real_window_under_xvfb(tmp_path):
                           text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "window ok tkagg" in done.stdout.lower()
+
+
+def test_status_and_key_help_do_not_overlap(gui):
+    gui.session.state.message = "a message on the third status line"
+    gui.view.redraw()
+    gui.fig.canvas.draw()
+    renderer = gui.fig.canvas.get_renderer()
+    status = gui.view.status.get_window_extent(renderer)
+    keys = gui.view.help.get_window_extent(renderer)
+    scene = gui.view.ax.get_window_extent(renderer)
+    assert status.y0 > keys.y1 and scene.y0 > status.y1
+
+
+def test_warm_up_compiles_in_the_background_before_the_first_verify(tmp_path):
+    session = RecordSession([tiny_scene()], GUI_CFG, tmp_path, densifier_factory=StraightDensifier)
+    thread = session.warm_up()
+    thread.join(timeout=300)
+    assert not thread.is_alive() and session.scorer().verifier.kernel_calls == 1
+    session.press("enter")
+    assert session.press("v") == "verify" and session.current_check is not None
+    assert session.scorer().verifier.kernel_calls == 2  # the same scorer, warm
