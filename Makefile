@@ -31,6 +31,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/planners_bench.py
 	$(BIN)/python bench/eval_bench.py
 	$(BIN)/python bench/llm_bench.py
+	$(BIN)/python bench/scoring_bench.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check geomjax trainer rollout_workers tests bench

@@ -49,19 +49,17 @@ def _policy_cfg(name: str):
 
 
 def bench_policy(name: str, scenes, warm, log) -> dict:
-    from geomjax.densify import Densifier, DensifyConfig
-    from geomjax.verifier import kernel_config
-    from trainer.evaluate import EvalSettings, Scorer, evaluate
+    from trainer.evaluate import EvalSettings, evaluate
     from trainer.policies import make_policy
+    from trainer.scoring import scorer_from_cfg
 
     full, pcfg = _policy_cfg(name)
-    kcfg = kernel_config(full["verifier"], full["reward"])
-    densifier = Densifier(DensifyConfig.from_cfg(full.get("densify")), kcfg)
+    scorer = scorer_from_cfg(full)
     try:
-        policy = make_policy(name, pcfg, densifier=densifier, kernel_cfg=kcfg)
+        policy = make_policy(name, pcfg, densifier=scorer.plans.densifier,
+                             kernel_cfg=scorer.plans.kernel_cfg)
     except Exception as err:  # noqa: BLE001 - e.g. the ompl wheel missing
         return {"skipped": str(err)}
-    scorer = Scorer(kcfg, densifier)
     settings = EvalSettings(batch_size=1, figures=0)
     with tempfile.TemporaryDirectory() as tmp:
         evaluate(policy, [warm], Path(tmp) / "warm", scorer, settings, progress=False,
