@@ -46,3 +46,21 @@ def test_optional_and_unknown_fields():
         EvalSettings.from_cfg({"bogus": 1})
     with pytest.raises(ValueError, match="verifier.dtype must be float32 or float64"):
         config_from_mapping(VerifierConfig, {"dtype": "float16"}, "verifier")
+
+
+def test_model_generation_and_prompt_groups_are_typed():
+    from trainer.models import GenerationConfig, ModelConfig, ModelError
+    from trainer.prompts import PromptConfig, PromptError
+
+    for name in ("smollm2", "tiny", "hf"):
+        yaml = load_yaml("model", f"{name}.yaml")
+        assert set(yaml) <= set(asdict(ModelConfig()))
+    assert ModelConfig.from_cfg(load_yaml("model", "smollm2.yaml")) == ModelConfig()
+    assert GenerationConfig.from_cfg(load_yaml("generation", "default.yaml")) == GenerationConfig()
+    assert GenerationConfig.from_cfg({"max_new_tokens": 64}).max_new_tokens == 64
+    with pytest.raises(ModelError, match="generation.do_sample: bad value"):
+        GenerationConfig.from_cfg({"do_sample": "false"})
+    with pytest.raises(ModelError, match="generation.max_new_tokens"):
+        GenerationConfig.from_cfg({"max_new_tokens": "lots"})
+    with pytest.raises(PromptError, match="prompt.strip_zeros: bad value"):
+        PromptConfig.from_cfg({"strip_zeros": "no"})

@@ -18,6 +18,7 @@ from typing import Any
 import jinja2
 
 from geomjax.compose import conf_dir
+from geomjax.config import config_from_mapping
 from geomjax.errors import UserError
 from geomjax.scene import Scene, parse_scene
 from trainer.parsing import HEADER, ParseReason, format_number, format_waypoints
@@ -48,24 +49,22 @@ class PromptConfig:
     system: str | None = None
     notes: Mapping[str, str] | None = None
 
-    @classmethod
-    def from_cfg(cls, cfg: Mapping[str, Any] | None) -> PromptConfig:
-        data = dict(cfg or {})
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise PromptError(f"prompt.{unknown[0]}: unknown setting (known: {', '.join(sorted(known))})")
+    def __post_init__(self) -> None:
         for key in ("decimals", "answer_decimals"):
-            if key in data and (isinstance(data[key], bool) or not isinstance(data[key], int)
-                                or not 0 <= data[key] <= 12):
-                raise PromptError(f"prompt.{key}={data[key]!r}: must be an integer in [0, 12]")
+            if not 0 <= getattr(self, key) <= 12:
+                raise PromptError(f"prompt.{key}={getattr(self, key)!r}: must be an integer in [0, 12]")
         notes = dict(DEFAULT_NOTES)
-        for key, text in dict(data.get("notes") or {}).items():
+        for key, text in dict(self.notes or {}).items():
             if key not in DEFAULT_NOTES:
                 raise PromptError(f"prompt.notes.{key}: unknown note (known: {', '.join(DEFAULT_NOTES)})")
             notes[key] = str(text)
-        data["notes"] = notes
-        return cls(**data)
+        object.__setattr__(self, "notes", notes)
+
+    @classmethod
+    def from_cfg(cls, cfg: Mapping[str, Any] | None) -> PromptConfig:
+        if isinstance(cfg, cls):
+            return cfg
+        return config_from_mapping(cls, cfg, "prompt", PromptError)
 
 
 def resolve_template(name: str) -> Path:
