@@ -1,8 +1,0 @@
-# Evaluation harness settings (trainer/evaluate.py).
-batch_size: 8          # scenes asked of the policy at once (the llm policy generates them as one batch)
-retries: 0             # verifier-feedback retries: a failed answer is asked again with its failure note (text policies)
-save_states: false     # also write the dense states of every scene into scenes.jsonl
-figures: 3             # best and worst scenes drawn per policy (0: no figures)
-limit: null            # evaluate only the first N scenes of the file
-tolerant_parse: false  # strip code fences / prose before parsing; never for reported Parse % (off)
-label: null            # folder and table row name (default: the policy name; llm+adapter for an adapter)

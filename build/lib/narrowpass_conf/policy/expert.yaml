@@ -1,2 +1,0 @@
-# policy=expert (trainer/policies.py)
-name: expert               # the policy's registry name

@@ -1,2 +1,0 @@
-# policy=llm (trainer/policies.py)
-name: llm               # the policy's registry name
