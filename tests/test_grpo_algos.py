@@ -1,0 +1,88 @@
+"""GRPO arithmetic against hand computations on fixed numbers, for every option."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from trainer.grpo_algos import group_advantages, k3_kl, policy_loss
+
+R = torch.tensor([[1.0, 0.0, 0.5, 0.5], [0.2, 0.2, 0.2, 0.2]])
+
+
+def test_group_scaling_matches_hand_numbers():
+    adv = group_advantages(R, "group", eps=0.0)
+    # group 0: mean 0.5, population std sqrt((0.25 + 0.25 + 0 + 0) / 4) = sqrt(0.125)
+    s = math.sqrt(0.125)
+    assert torch.allclose(adv.values[0], torch.tensor([0.5 / s, -0.5 / s, 0.0, 0.0], dtype=torch.float64))
+    assert torch.equal(adv.values[1], torch.zeros(4, dtype=torch.float64))  # zero spread: advantage 0
+    assert adv.zero_std.tolist() == [False, True] and adv.keep.tolist() == [True, True]
+
+
+def test_batch_and_none_scaling_and_dropping_zero_std_groups():
+    flat = R.flatten().to(torch.float64)
+    batch_std = math.sqrt(((flat - flat.mean()) ** 2).mean().item())
+    adv = group_advantages(R, "batch", eps=0.0)
+    assert torch.allclose(adv.values[0], torch.tensor([0.5, -0.5, 0, 0], dtype=torch.float64) / batch_std)
+    none = group_advantages(R, "none", zero_std_groups="drop")
+    assert torch.allclose(none.values[0], torch.tensor([0.5, -0.5, 0, 0], dtype=torch.float64))
+    assert none.keep.tolist() == [True, False]
+    with pytest.raises(ValueError, match="scale_rewards"):
+        group_advantages(R, "median")
+
+
+def test_k3_is_zero_at_the_reference_and_positive_elsewhere():
+    logp = torch.tensor([-1.0, -2.0])
+    assert torch.equal(k3_kl(logp, logp), torch.zeros(2))
+    ref = torch.tensor([-1.5, -1.0])
+    d = ref - logp
+    assert torch.allclose(k3_kl(logp, ref), torch.exp(d) - d - 1) and (k3_kl(logp, ref) > 0).all()
+
+
+LOGP = torch.tensor([[-1.0, -2.0, -0.5], [-0.3, -0.7, 0.0]])
+MASK = torch.tensor([[1.0, 1.0, 1.0], [1.0, 1.0, 0.0]])
+ADV = torch.tensor([1.0, -1.0])
+
+
+@pytest.mark.parametrize("loss_type, expected", [
+    # on-policy (ratio 1): per-token loss = -A; sequence 0 has 3 tokens, sequence 1 has 2
+    ("sequence_sum", ((-1.0) * 3 + (1.0) * 2) / 2),
+    ("grpo", (-1.0 + 1.0) / 2),
+    ("token_mean", (-3.0 + 2.0) / 5),
+    ("dr_grpo", (-3.0 + 2.0) / (2 * 3)),
+])
+def test_on_policy_loss_values_per_aggregation(loss_type, expected):
+    out = policy_loss(LOGP, LOGP.detach(), ADV, MASK, loss_type=loss_type)
+    assert out.loss.item() == pytest.approx(expected)
+    assert out.clip_low == 0.0 and out.clip_high == 0.0
+
+
+def test_gradient_is_advantage_times_grad_logp_even_when_the_loss_is_zero():
+    logp = LOGP.clone().requires_grad_(True)
+    out = policy_loss(logp, logp.detach(), ADV, MASK, loss_type="grpo")
+    assert out.loss.item() == pytest.approx(0.0)
+    out.loss.backward()
+    # d/dlogp of -(A r)/n_tokens / B with r = 1: -A / (n_i * B)
+    expected = torch.tensor([[-1 / 6, -1 / 6, -1 / 6], [1 / 4, 1 / 4, 0.0]])
+    assert torch.allclose(logp.grad, expected)
+
+
+def test_clipping_and_kl_term_by_hand():
+    old = torch.zeros(1, 2)
+    logp = torch.tensor([[math.log(1.5), math.log(0.5)]])  # ratios 1.5 and 0.5
+    mask = torch.ones(1, 2)
+    ref = torch.tensor([[0.0, 0.0]])
+    pos = policy_loss(logp, old, torch.tensor([2.0]), mask, ref_logp=ref, beta=0.1, epsilon=0.2,
+                      loss_type="sequence_sum")
+    kl = k3_kl(logp, ref)
+    # A > 0: min(1.5 A, 1.2 A) = 2.4 and min(0.5 A, 0.8 A) = 1.0
+    assert pos.loss.item() == pytest.approx(-(2.4 + 1.0) + 0.1 * kl.sum().item())
+    assert pos.clip_high == pytest.approx(0.5) and pos.clip_low == 0.0
+    assert pos.kl == pytest.approx(kl.mean().item())
+    neg = policy_loss(logp, old, torch.tensor([-2.0]), mask, epsilon=0.2, epsilon_high=0.3,
+                      loss_type="sequence_sum")
+    # A < 0: min(-3, -2.6) = -3 and min(-1, -1.6) = -1.6
+    assert neg.loss.item() == pytest.approx(3.0 + 1.6)
+    assert neg.clip_low == pytest.approx(0.5) and neg.clip_high == 0.0
