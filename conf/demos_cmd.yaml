@@ -3,7 +3,7 @@ defaults:
   - scene_ranges@scenes_id: id    # ID scene ranges, conf/scene_ranges/id.yaml (train and eval_id)
   - scene_ranges@scenes_ood: ood  # OOD scene ranges, conf/scene_ranges/ood.yaml (eval_ood)
   - objects: default         # object model sizes
-  - densify: default         # densifier used by the expert and for its checks
+  - densify: local         # densifier used by the expert and for its checks
   - expert: default          # whole-scene planner and waypoint extraction
   - verifier: default        # substeps and dtype of the checks (the expert verifies in exact mode)
   - reward: default          # cost weights of the recorded verdicts

@@ -1,6 +1,6 @@
 # `narrowpass densify input=cases.jsonl output=dense.jsonl`
 defaults:
-  - densify: default   # lattice, windows and budgets (conf/densify/default.yaml)
+  - densify: local   # lattice, windows and budgets (conf/densify/local.yaml)
   - verifier: default  # collision mode, substeps and dtype the plans are checked and verified with (its dtype is the densifier's too)
   - reward: default    # cost weights and alpha of the verdicts written
   - _self_

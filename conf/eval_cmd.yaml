@@ -3,7 +3,7 @@
 defaults:
   - verifier: default      # exact collision test, 8 substeps (verifier=paper: the paper's literal checks)
   - reward: default        # cost weights and alpha of R = 1 / (1 + alpha C)
-  - densify: default       # the densifier every waypoint answer goes through
+  - densify: local       # the densifier every waypoint answer goes through
   - expert: default        # settings of the expert and astar_full policies
   - prompt: default        # the prompt template (llm policy)
   - model: smollm2         # the model of the llm policy (model=hf model.path=DIR for any HF folder)

@@ -4,7 +4,7 @@
 defaults:
   - verifier: default  # checks for plans without a verdict (verifier=paper: the paper's)
   - reward: default    # cost weights and alpha for the reward shown in panel titles
-  - densify: default   # the densifier for plans given as waypoints (conf/densify/default.yaml)
+  - densify: local   # the densifier for plans given as waypoints (conf/densify/local.yaml)
   - _self_
 scenes: null         # JSONL scene file: drawn alone, or (with plans=) looked up by a record's scene_id
 plans: null          # JSONL plan file, or a list of them (one per policy); each line {"scene", "waypoints"|"states", "verdict"?, "label"?}

@@ -3,7 +3,7 @@ defaults:
   - record: default    # step sizes and saving rules (conf/record/default.yaml)
   - verifier: default  # checks behind the live C1/C2 status and the V verdict
   - reward: default    # reward shown with the V verdict
-  - densify: default   # the densifier for plans given as waypoints (conf/densify/default.yaml)
+  - densify: local   # the densifier for plans given as waypoints (conf/densify/local.yaml)
   - _self_
 scenes: null           # required: JSONL (or .json) scene file to record demonstrations for
 out: recordings        # directory for <scene id>.csv files and the demonstrations JSONL (never overwritten)

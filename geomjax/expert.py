@@ -20,8 +20,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from geomjax.config import config_from_mapping
-from geomjax.densify import DenseTrajectory, Densifier, verify_dense
+from geomjax.densify import DenseTrajectory, Densifier, straight_segment, verify_dense
 from geomjax.scene import Scene
+from geomjax.se2 import wrap
 
 # Failure reasons (stable strings: the demos manifest counts them).
 NO_PATH = "no path within budget"
@@ -29,6 +30,7 @@ NO_CONNECTION = "start or goal has no free lattice neighbour"
 MISSES_OPENING = "path does not pass through every opening"
 TOO_SHORT = "path too short to place K waypoints per opening"
 NOT_FEASIBLE = "waypoints not feasible after densify"
+NO_CHAIN = "no K-per-opening waypoint chain the local connector can join"
 
 
 @dataclass(frozen=True)
@@ -42,6 +44,9 @@ class ExpertConfig:
     decimals: int = 4
     verify_collision: str = "exact"
     dtype: str = "float32"
+    chain: bool = True
+    chain_candidates: int = 28
+    chain_exact: bool = False
 
     def __post_init__(self) -> None:
         if int(self.max_expansions) != self.max_expansions or self.max_expansions < 1:
@@ -56,6 +61,8 @@ class ExpertConfig:
             raise ValueError(f"expert.decimals must be an integer in [1, 12], got {self.decimals!r}")
         if self.verify_collision not in ("exact", "vertex"):
             raise ValueError(f"expert.verify_collision must be exact or vertex, got {self.verify_collision!r}")
+        if int(self.chain_candidates) != self.chain_candidates or self.chain_candidates < 1:
+            raise ValueError(f"expert.chain_candidates must be an integer >= 1, got {self.chain_candidates!r}")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"expert.dtype must be float32 or float64, got {self.dtype!r}")
 
@@ -139,6 +146,108 @@ def extract_indices(states: np.ndarray, scene: Scene, entry_distance: float,
     return out, None
 
 
+
+def opening_spans(states: np.ndarray, scene: Scene, tolerance: float):
+    """Per opening, the dense index range [lo, hi) of path states assigned to it (the
+    boundaries lie midway between the states nearest consecutive openings), or None."""
+    xy = states[:, :2]
+    n = len(states)
+    inside, lo = [], 1
+    for rect in scene.openings:
+        dx = np.maximum(np.maximum(rect.x[0] - xy[:, 0], xy[:, 0] - rect.x[1]), 0.0)
+        dy = np.maximum(np.maximum(rect.y[0] - xy[:, 1], xy[:, 1] - rect.y[1]), 0.0)
+        dist = np.hypot(dx, dy)
+        cand = np.arange(lo, n - 1)
+        if len(cand) == 0 or float(dist[cand].min()) > tolerance:
+            return None
+        best = float(dist[cand].min())
+        near = cand[dist[cand] <= best + 1e-12]
+        centre = np.array([(rect.x[0] + rect.x[1]) / 2, (rect.y[0] + rect.y[1]) / 2])
+        inside.append(int(near[np.argmin(np.hypot(*(xy[near] - centre).T))]))
+        lo = inside[-1] + 1
+    bounds = [1] + [(a + b) // 2 + 1 for a, b in zip(inside, inside[1:], strict=False)] + [n - 1]
+    return [(bounds[m], bounds[m + 1]) for m in range(len(inside))], inside
+
+
+def chain_waypoints(states: np.ndarray, scene: Scene, densifier: Densifier,
+                    candidates: int, tolerance: float, exact: bool = False):
+    """K waypoints per opening chosen among the path's states so that every segment of
+    [start, w1..wn, goal] is free as the straight interpolation the local connector uses.
+
+    A layered graph: layer l holds candidate states of opening l // K (at most
+    ``candidates`` per opening, evenly spread over its span, the state nearest the
+    opening always among them), edges join increasing indices of consecutive layers and
+    are checked in one kernel batch (lattice clearance unless ``exact``, so rounding the
+    waypoints cannot flip a verdict); a DP picks the cheapest chain (length + rotation).
+    Returns (dense indices or None, reason).
+    """
+    spans = opening_spans(states, scene, tolerance)
+    if spans is None:
+        return None, MISSES_OPENING
+    spans, inside = spans
+    k = scene.waypoints_per_opening
+    cand = []
+    for (lo, hi), mid in zip(spans, inside, strict=True):
+        idx = np.arange(lo, hi)
+        if len(idx) < k:
+            return None, TOO_SHORT
+        if len(idx) > candidates:
+            idx = np.unique(np.r_[idx[np.round(np.linspace(0, len(idx) - 1, candidates)).astype(int)], mid])
+        cand.append(idx)
+    layers = [cand[m] for m in range(len(spans)) for _ in range(k)]
+    n = len(states)
+    pairs: dict[tuple[int, int], int] = {}
+
+    def want(i: int, j: int) -> None:
+        if (i, j) not in pairs:
+            pairs[(i, j)] = len(pairs)
+
+    for i in layers[0]:
+        want(0, int(i))
+    for a, b in zip(layers, layers[1:], strict=False):
+        for i in a:
+            for j in b[b > i]:
+                want(int(i), int(j))
+    for i in layers[-1]:
+        want(int(i), n - 1)
+    lat = densifier.lattice(scene)
+    lim = scene.limits
+    frac = densifier.cfg.straight_step_fraction
+    keys = list(pairs)
+    lines = [straight_segment(states[i], states[j], lim.max_step_lin, lim.max_step_ang, frac)
+             for i, j in keys]
+    checks = lat.check_polylines(lines, exact=exact)
+    free = {key: bool(sf[1:].all() and st[1:-1].all())
+            for key, (st, sf) in zip(keys, checks, strict=True)}
+    wr = densifier.cfg.rotation_weight
+
+    def cost(i: int, j: int) -> float:
+        d = states[j] - states[i]
+        return float(np.hypot(d[0], d[1]) + wr * abs(wrap(float(d[2]))))
+
+    best = {int(i): (cost(0, int(i)), -1) for i in layers[0] if free[(0, int(i))]}
+    back = [best]
+    for b in layers[1:]:
+        nxt: dict[int, tuple[float, int]] = {}
+        for j in b:
+            j = int(j)
+            options = [(c + cost(i, j), i) for i, (c, _) in sorted(back[-1].items())
+                       if i < j and free.get((i, j), False)]
+            if options:
+                nxt[j] = min(options)
+        back.append(nxt)
+    ends = [(c + cost(i, n - 1), i) for i, (c, _) in sorted(back[-1].items()) if free[(i, n - 1)]]
+    if not ends:
+        return None, NO_CHAIN
+    _, i = min(ends)
+    chain = [i]
+    for layer in range(len(back) - 1, 0, -1):
+        i = back[layer][i][1]
+        chain.append(i)
+    chain.reverse()
+    return chain, None
+
+
 class Expert:
     """Whole-scene planner + waypoint extraction on a (shared) densifier's lattice."""
 
@@ -172,6 +281,15 @@ class Expert:
                 reason = reason if reason == NOT_FEASIBLE else why
                 continue
             candidates, seen = [], set()
+            if self.cfg.chain:
+                idx, why = chain_waypoints(path, scene, self.densifier, self.cfg.chain_candidates,
+                                           self.cfg.opening_tolerance, self.cfg.chain_exact)
+                if idx is None:
+                    reason = reason if reason == NOT_FEASIBLE else why
+                else:
+                    wps = np.round(path[idx], self.cfg.decimals) + 0.0
+                    seen.add(wps.tobytes())
+                    candidates.append(wps)
             for dist in self.cfg.entry_distances:
                 idx, why = extract_indices(path, scene, dist, self.cfg.opening_tolerance)
                 if idx is None:

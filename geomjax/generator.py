@@ -13,6 +13,7 @@ gives the same scenes byte for byte, and scene i does not depend on how many wer
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -43,6 +44,11 @@ class SceneRanges(BaseModel):
     workspace_height: list[Interval] = Field(min_length=1)
     wall_thickness: list[Interval] = Field(min_length=1)
     corridor_frac: list[Interval] = Field(min_length=1)
+    corridor_frac_thin: list[Interval] | None = None
+    thin_wall: float = Field(default=0.0, ge=0)
+    corridor_reference: Literal["extents", "heading0"] = "extents"
+    corridor_min_slack: float = Field(default=0.0, ge=0)
+    shift_alternate: bool = False
     gap_frac: list[Interval] = Field(min_length=1)
     corridor_shift_frac: list[Interval] = Field(min_length=1)
     corridor_margin: float = Field(ge=0)
@@ -75,11 +81,18 @@ class SceneRanges(BaseModel):
             raise ValueError("must be > 0")
         return value
 
-    @field_validator("corridor_frac", "start_y_frac", "goal_y_frac")
+    @field_validator("start_y_frac", "goal_y_frac")
     @classmethod
     def _fraction(cls, value):
         if any(lo < 0 or hi > 1 for lo, hi in value):
             raise ValueError("fractions must lie in [0, 1]")
+        return value
+
+    @field_validator("corridor_frac", "corridor_frac_thin")
+    @classmethod
+    def _corridor_fraction(cls, value):
+        if value is not None and any(lo < 0 or hi > 2 for lo, hi in value):
+            raise ValueError("fractions must lie in [0, 2]")
         return value
 
     @field_validator("gap_frac", "corridor_shift_frac")
@@ -147,18 +160,29 @@ def generate_scenes(ranges: SceneRanges, objects: Mapping[str, Mapping[str, floa
         yield generate_scene(ranges, objects, seed, index)
 
 
+def _is_convex(polygon) -> bool:
+    pts = np.asarray(polygon, dtype=np.float64)
+    d1 = np.roll(pts, -1, axis=0) - pts
+    d2 = np.roll(d1, -1, axis=0)
+    cross = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+    return bool((cross >= -1e-12).all() or (cross <= 1e-12).all())
+
+
 def _attempt(r: SceneRanges, objects, rng: np.random.Generator, index: int):
     name = r.objects[int(rng.integers(len(r.objects)))]
     if name not in objects:
         raise GeneratorConfigError(f"objects.{name}: no sizes given for object {name!r}")
     polygon = build_shape(name, objects[name])
     narrow, longest = extents(polygon)
+    ys = [v[1] for v in polygon]
+    heading0 = max(ys) - min(ys)  # the y extent at heading 0
     q = lambda v: round(float(v), r.decimals)  # noqa: E731
 
     width, height = draw(rng, r.workspace_width), draw(rng, r.workspace_height)
     n_open = int(rng.integers(r.num_openings[0], r.num_openings[1] + 1))
     lead_in, lead_out = draw(rng, r.lead_frac) * longest, draw(rng, r.lead_frac) * longest
 
+    convex = _is_convex(polygon)
     walls, x = [], lead_in
     for k in range(n_open):
         thick = draw(rng, r.wall_thickness)
@@ -168,9 +192,16 @@ def _attempt(r: SceneRanges, objects, rng: np.random.Generator, index: int):
     if walls[-1][1] + lead_out > width:
         return None, "openings do not fit in the workspace width"
 
-    corridors, centre = [], None
-    for _ in range(n_open):
-        corridor = narrow + draw(rng, r.corridor_frac) * (longest - narrow)
+    corridors, centre, sign = [], None, 1.0 if rng.random() < 0.5 else -1.0
+    for wx0, wx1 in walls:
+        thin = r.corridor_frac_thin is not None and wx1 - wx0 < r.thin_wall
+        frac = draw(rng, r.corridor_frac_thin if thin else r.corridor_frac)
+        if r.corridor_reference == "heading0":
+            corridor = frac * heading0
+            if convex:  # a convex body cannot thread: never below its narrowest width
+                corridor = max(corridor, narrow + r.corridor_min_slack)
+        else:
+            corridor = max(narrow + frac * (longest - narrow), narrow + r.corridor_min_slack)
         lo_c = r.corridor_margin + corridor / 2
         hi_c = height - r.corridor_margin - corridor / 2
         if lo_c > hi_c:
@@ -178,7 +209,13 @@ def _attempt(r: SceneRanges, objects, rng: np.random.Generator, index: int):
         if centre is None:
             centre = float(rng.uniform(lo_c, hi_c))
         else:
-            shift = draw(rng, r.corridor_shift_frac) * corridor * (1 if rng.random() < 0.5 else -1)
+            if r.shift_alternate:
+                sign = -sign
+                shift = draw(rng, r.corridor_shift_frac) * corridor * sign
+                if not lo_c <= centre + shift <= hi_c:  # no room that way: go the other
+                    shift, sign = -shift, -sign
+            else:
+                shift = draw(rng, r.corridor_shift_frac) * corridor * (1 if rng.random() < 0.5 else -1)
             centre = float(np.clip(centre + shift, lo_c, hi_c))
         corridors.append((centre - corridor / 2, centre + corridor / 2))
 
