@@ -150,20 +150,17 @@ def extract_indices(states: np.ndarray, scene: Scene, entry_distance: float,
 def opening_spans(states: np.ndarray, scene: Scene, tolerance: float):
     """Per opening, the dense index range [lo, hi) of path states assigned to it (the
     boundaries lie midway between the states nearest consecutive openings), or None."""
-    xy = states[:, :2]
     n = len(states)
     inside, lo = [], 1
     for rect in scene.openings:
-        dx = np.maximum(np.maximum(rect.x[0] - xy[:, 0], xy[:, 0] - rect.x[1]), 0.0)
-        dy = np.maximum(np.maximum(rect.y[0] - xy[:, 1], xy[:, 1] - rect.y[1]), 0.0)
-        dist = np.hypot(dx, dy)
-        cand = np.arange(lo, n - 1)
-        if len(cand) == 0 or float(dist[cand].min()) > tolerance:
+        # Walls span the workspace's height: the path crosses the wall's mid-plane once at
+        # least (a state-to-rectangle distance misses thin walls stepped over, and an L's
+        # reference point need not lie on the body).
+        xmid = (rect.x[0] + rect.x[1]) / 2
+        past = lo + np.flatnonzero(states[lo:n - 1, 0] >= xmid)
+        if len(past) == 0:
             return None
-        best = float(dist[cand].min())
-        near = cand[dist[cand] <= best + 1e-12]
-        centre = np.array([(rect.x[0] + rect.x[1]) / 2, (rect.y[0] + rect.y[1]) / 2])
-        inside.append(int(near[np.argmin(np.hypot(*(xy[near] - centre).T))]))
+        inside.append(int(past[0]))
         lo = inside[-1] + 1
     bounds = [1] + [(a + b) // 2 + 1 for a, b in zip(inside, inside[1:], strict=False)] + [n - 1]
     return [(bounds[m], bounds[m + 1]) for m in range(len(inside))], inside

@@ -12,7 +12,7 @@ gives the same scenes byte for byte, and scene i does not depend on how many wer
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Literal
 
 import numpy as np
@@ -137,15 +137,38 @@ def draw(rng: np.random.Generator, intervals: Sequence[Interval]) -> float:
     return float(rng.uniform(lo, hi))
 
 
+Certifier = Callable[[Scene], tuple[dict | None, str | None]]
+
+
 def generate_scene(ranges: SceneRanges, objects: Mapping[str, Mapping[str, float]],
-                   seed: int, index: int) -> Scene:
-    """Scene ``index`` of ``seed``: redraws until a valid layout appears, or raises."""
+                   seed: int, index: int, certify: Certifier | None = None) -> Scene:
+    """Scene ``index`` of ``seed``: redraws until a valid (and, with ``certify``, certified)
+    layout appears, or raises."""
+    scene, _ = generate_scene_detailed(ranges, objects, seed, index, certify)
+    return scene
+
+
+def generate_scene_detailed(ranges: SceneRanges, objects: Mapping[str, Mapping[str, float]],
+                            seed: int, index: int, certify: Certifier | None = None
+                            ) -> tuple[Scene, dict[str, int]]:
+    """(scene, rejections by reason) for scene ``index`` of ``seed``.
+
+    ``certify(scene)`` returns (certificate, None) or (None, reason): a layout it rejects
+    is redrawn from the same per-scene RNG, so the result depends on (seed, index) alone,
+    never on worker counts. The certificate is stored in the scene's ``certificate``.
+    """
     rng = np.random.default_rng([seed, index])
     reasons: dict[str, int] = {}
     for _ in range(ranges.max_attempts):
         scene, reason = _attempt(ranges, objects, rng, index)
+        if scene is not None and certify is not None:
+            certificate, reason = certify(scene)
+            if certificate is not None:
+                scene = scene.model_copy(update={"certificate": certificate})
+            else:
+                scene, reason = None, f"certificate: {reason}"
         if scene is not None:
-            return scene
+            return scene, reasons
         reasons[reason] = reasons.get(reason, 0) + 1
     worst = max(reasons, key=reasons.get)
     raise GeneratorConfigError(
@@ -154,10 +177,10 @@ def generate_scene(ranges: SceneRanges, objects: Mapping[str, Mapping[str, float
 
 
 def generate_scenes(ranges: SceneRanges, objects: Mapping[str, Mapping[str, float]],
-                    n: int, seed: int) -> Iterator[Scene]:
+                    n: int, seed: int, certify: Certifier | None = None) -> Iterator[Scene]:
     """Scenes 0..n-1 of ``seed``, streamed."""
     for index in range(n):
-        yield generate_scene(ranges, objects, seed, index)
+        yield generate_scene(ranges, objects, seed, index, certify)
 
 
 def _is_convex(polygon) -> bool:

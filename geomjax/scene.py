@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (
@@ -20,6 +20,7 @@ from pydantic import (
     Field,
     ValidationError,
     field_validator,
+    model_serializer,
     model_validator,
 )
 
@@ -115,6 +116,17 @@ class Scene(_Strict):
     goal: Pose
     limits: Limits
     waypoints_per_opening: int = Field(ge=1)
+    # Optional: the expert's certificate that the scene is solvable ({"waypoints":
+    # [[x, y, phi], ...] (K per opening), "plan_length", "expert_seconds", "difficulty", ...}).
+    # Absent (not written) when None.
+    certificate: dict[str, Any] | None = None
+
+    @model_serializer(mode="wrap")
+    def _drop_absent_certificate(self, handler):
+        data = handler(self)
+        if isinstance(data, dict) and data.get("certificate", 0) is None:
+            data.pop("certificate")
+        return data
 
     @model_validator(mode="after")
     def _poses_in_workspace(self) -> Scene:

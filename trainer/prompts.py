@@ -16,10 +16,12 @@ from pathlib import Path
 from typing import Any
 
 import jinja2
+import numpy as np
 
 from geomjax.compose import conf_dir
 from geomjax.errors import UserError
 from geomjax.scene import Scene, parse_scene
+from geomjax.shapes import extents
 from trainer.parsing import HEADER, ParseReason, format_number, format_waypoints
 
 VIOLATIONS = ("out_of_workspace", "collision", "swept_collision", "step_size")
@@ -146,14 +148,21 @@ class PromptBuilder:
     def context(self, scene: Scene, note: str | None) -> dict[str, Any]:
         """The template's variables (documented at the top of conf/prompt/default.jinja)."""
         openings = [
-            {"x": self._interval(*o.x), "y": self._interval(*o.y), "width": self.num(o.y[1] - o.y[0])}
+            {"x": self._interval(*o.x), "y": self._interval(*o.y), "width": self.num(o.y[1] - o.y[0]),
+             "thickness": self.num(o.x[1] - o.x[0]), "centre_y": self.num((o.y[0] + o.y[1]) / 2)}
             for o in scene.openings
         ]
         gaps = [
             {"a": i + 1, "b": i + 2, "x": self._interval(a.x[1], b.x[0]),
-             "length": self.num(b.x[0] - a.x[1])}
+             "length": self.num(b.x[0] - a.x[1]),
+             "shift": self.num((b.y[0] + b.y[1]) / 2 - (a.y[0] + a.y[1]) / 2)}
             for i, (a, b) in enumerate(zip(scene.openings[:-1], scene.openings[1:], strict=True))
         ]
+        verts = np.asarray(scene.object.vertices, dtype=np.float64)
+        _, longest = extents([tuple(v) for v in verts])
+        obj = {"cross_section": self.num(verts[:, 1].max() - verts[:, 1].min()),
+               "length": self.num(verts[:, 0].max() - verts[:, 0].min()),
+               "longest": self.num(longest)}
         return {
             "scene": scene,
             "header": HEADER,
@@ -168,6 +177,7 @@ class PromptBuilder:
             "scene_json": self.scene_json(scene),
             "openings": openings,
             "gaps": gaps,
+            "obj": obj,
             "note": note or None,
         }
 
