@@ -5,16 +5,16 @@ Writes, in DIR:
 - ``train.jsonl``: ``n_train`` ID demonstrations, one a line:
   ``{"scene": {...scene JSON...}, "waypoints": [[x, y, phi], ...], "expert": {...}}``
   with exactly K x openings waypoints (rounded to ``expert.decimals``), each verified
-  feasible (exact mode) after densification. ID scenes are drawn from ``seed_train``
-  until that many are solved; the ones the expert could not solve are counted in the
-  manifest, not written.
+  feasible (exact mode) after densification with the configured densifier.
 - ``eval_id.jsonl`` (``n_eval_id`` ID scenes, ``seed_eval_id``) and ``eval_ood.jsonl``
-  (``n_eval_ood`` OOD scenes, ``seed_eval_ood``): every drawn scene, one a line:
-  ``{"scene": {...}, "waypoints": [...] or null, "expert": {...}}`` (waypoints where the
-  expert solved it: the expert baseline and a reference answer).
-- ``manifest.json``: counts, seeds, the full config, and per set the rejection
-  statistics: scenes drawn, solved, and failures by reason. Its ``timing`` section is
-  the only part that varies between runs.
+  (``n_eval_ood`` OOD scenes, ``seed_eval_ood``), the same records.
+
+Every scene is certified: scene i's layout is redrawn (from its own RNG) until the expert
+solves it, and the scene carries ``"certificate"`` (geomjax.certify). Rejected layouts are
+counted by reason in the manifest (``rejection``: per set, ``rejected`` counts,
+``rejection_rate`` and ``rejection_rate_by_reason``, over all layouts tried).
+- ``manifest.json``: counts, seeds, the full config, and the rejection statistics. Its
+  ``timing`` section is the only part that varies between runs.
 
 ``expert`` holds ``ok``, ``reason`` (null when solved), ``expansions`` and ``dense_states``.
 Scene ids are ``id-train-NNNNNN``, ``id-eval-NNNNNN`` and ``ood-eval-NNNNNN``, unique
@@ -48,38 +48,49 @@ _LOCAL = threading.local()
 # Worker side
 
 
-def _expert_for(setup: Mapping):
-    """One Expert per worker (process or thread), built from a plain-dict setup."""
+def _certifier_for(setup: Mapping):
+    """One Certifier (expert + densifier) and the scene ranges per worker, from a plain dict."""
     key = json.dumps(setup, sort_keys=True)
     if getattr(_LOCAL, "key", None) != key:
-        from geomjax.densify import Densifier, DensifyConfig
-        from geomjax.expert import Expert, ExpertConfig
+        from geomjax.certify import Certifier
+        from geomjax.generator import load_ranges
         from geomjax.kernels import KernelConfig
 
-        densifier = Densifier(DensifyConfig.from_cfg(setup["densify"]), KernelConfig(**setup["kernel"]))
-        _LOCAL.expert = Expert(ExpertConfig.from_cfg(setup["expert"]), densifier)
+        _LOCAL.certifier = Certifier.from_cfg(setup["densify"], setup["expert"],
+                                              KernelConfig(**setup["kernel"]))
+        _LOCAL.ranges = {name: load_ranges(r) for name, r in setup["ranges"].items()}
         _LOCAL.key = key
-    return _LOCAL.expert
+    return _LOCAL.certifier, _LOCAL.ranges
 
 
-def solve_chunk(setup: Mapping, scenes_json: Sequence[str]) -> list[dict]:
-    """Solve scenes (JSON strings); one result dict each, with the timing kept apart."""
-    from geomjax.scene import Scene
+def solve_chunk(setup: Mapping, name: str, seed: int, indices: Sequence[int]) -> list[dict]:
+    """Generate and certify scenes ``indices`` of set ``name``: one result dict each.
 
-    expert = _expert_for(setup)
+    Scene i redraws its layout from its own RNG until the expert certifies it, so the
+    result depends on (seed, i) alone. The timing (``seconds``) is kept apart.
+    """
+    from geomjax.errors import UserError
+    from geomjax.generator import generate_scene_detailed
+
+    certifier, ranges = _certifier_for(setup)
     out = []
-    for text in scenes_json:
-        scene = Scene.model_validate_json(text)
-        result = expert.solve(scene)
+    for index in indices:
+        n_before = len(certifier.seconds)
+        try:
+            scene, rejected = generate_scene_detailed(ranges[name], setup["objects"], seed, index,
+                                                      certifier)
+        except UserError as err:
+            out.append({"ok": False, "reason": str(err), "rejected": {}, "scene": None,
+                        "seconds": float(sum(certifier.seconds[n_before:]))})
+            continue
+        cert = scene.certificate
         out.append({
-            "ok": bool(result.ok),
-            "reason": result.reason,
-            "waypoints": None if result.waypoints is None else result.waypoints.tolist(),
-            "expansions": int(result.expansions),
-            "dense_states": None if result.dense is None else int(len(result.dense.states)),
-            "seconds": float(result.seconds),
+            "ok": True, "reason": None, "rejected": rejected, "scene": scene.to_json(),
+            "waypoints": cert["waypoints"], "expansions": cert["expert_expansions"],
+            "dense_states": cert["dense_states"],
+            "seconds": float(certifier.kept_seconds[-1]),
+            "seconds_all": float(sum(certifier.seconds[n_before:])),
         })
-        expert.densifier.clear_cache()  # each scene is seen once: keep memory flat
     return out
 
 
@@ -140,76 +151,76 @@ class _Pool:
         self.pool.shutdown(cancel_futures=True)
 
 
-def _draw(ranges, objects, seed: int, start: int, count: int) -> list:
-    from geomjax.generator import generate_scene
+def run_set(name: str, seed: int, n: int, setup: Mapping, *, executor: Executor | None,
+            workers: int, chunk: int, max_draws: int, progress: bool
+            ) -> tuple[list[tuple[object, dict]], dict]:
+    """Generate ``n`` certified scenes of one set; ([(scene, result)], stats), index order.
 
-    return [generate_scene(ranges, objects, seed, i) for i in range(start, start + count)]
-
-
-def run_set(name: str, ranges, objects, seed: int, n: int, setup: Mapping, *,
-            executor: Executor | None, workers: int, chunk: int, until_solved: bool,
-            max_draws: int, progress: bool) -> tuple[list[tuple[object, dict]], dict]:
-    """Draw and solve one set; returns ([(scene, result)], stats) in scene-index order.
-
-    until_solved: keep drawing until ``n`` scenes are solved (train), else exactly ``n``.
-    Work goes out in chunks, a window of them in flight; results are consumed strictly in
-    index order, so the output does not depend on which worker finished first.
+    Each index yields a certified scene (its layout redrawn until the expert solves it);
+    the rejections by reason are counted. Work goes out in chunks of indices, a window of
+    them in flight; results are consumed strictly in index order, so the output does not
+    depend on which worker finished first (or how many there are).
     """
     from tqdm import tqdm
 
-    ranges = ranges.model_copy(update={"id_prefix": PREFIX[name]})
-    limit = (max_draws if until_solved else n) if n > 0 else 0
+    from geomjax.scene import Scene
+
+    limit = max_draws if n > 0 else 0
     kept: list[tuple[object, dict]] = []
-    stats = {"drawn": 0, "solved": 0, "failed": Counter()}
+    stats = {"scenes": 0, "layouts_tried": 0, "rejected": Counter(), "failed_indices": 0}
     seconds: list[float] = []
     in_flight = 2 * workers if executor is not None else 1
     bar = tqdm(total=n, desc=f"demos {name}", unit="scene", disable=not progress)
 
-    def chunks() -> Iterator[tuple[list, object]]:
+    def chunks() -> Iterator[list[dict]]:
         nxt = 0
         pending = []
         while True:
-            while len(pending) < in_flight and nxt < limit:
-                count = min(chunk, limit - nxt)
-                scenes = _draw(ranges, objects, seed, nxt, count)
-                payload = [s.to_json() for s in scenes]
-                fut = (executor.submit(solve_chunk, setup, payload) if executor
-                       else _Done(solve_chunk(setup, payload)))
-                pending.append((scenes, fut))
-                nxt += count
+            # Only as many indices as can still be needed (an index yields a certified
+            # scene unless its max_attempts layouts are all rejected).
+            need = min(limit, n + stats["failed_indices"] + len(pending) * 0)
+            while len(pending) < in_flight and nxt < need:
+                indices = list(range(nxt, min(nxt + chunk, need)))
+                fut = (executor.submit(solve_chunk, setup, name, seed, indices) if executor
+                       else _Done(solve_chunk(setup, name, seed, indices)))
+                pending.append(fut)
+                nxt += len(indices)
             if not pending:
                 return
-            scenes, fut = pending.pop(0)
-            yield scenes, fut.result()
+            yield pending.pop(0).result()
 
     gen = chunks()
     try:
-        for scenes, results in gen:
-            for scene, result in zip(scenes, results, strict=True):
-                if until_solved and stats["solved"] >= n:
+        for results in gen:
+            for result in results:
+                if len(kept) >= n:
                     break
-                stats["drawn"] += 1
+                if not result["ok"]:
+                    stats["failed_indices"] += 1
+                    stats["rejected"][result["reason"]] += 1
+                    continue
+                rejected = result["rejected"]
+                stats["rejected"].update(rejected)
+                stats["layouts_tried"] += 1 + sum(rejected.values())
                 seconds.append(result["seconds"])
-                if result["ok"]:
-                    stats["solved"] += 1
-                else:
-                    stats["failed"][result["reason"]] += 1
-                if result["ok"] or not until_solved:
-                    kept.append((scene, result))
-                    bar.update(1)
-            if until_solved and stats["solved"] >= n:
+                scene = Scene.model_validate_json(result["scene"])
+                kept.append((scene, result))
+                bar.update(1)
+            if len(kept) >= n:
                 break
     finally:
         gen.close()
         bar.close()
-    stats["failed"] = dict(sorted(stats["failed"].items()))
-    stats["solve_rate"] = stats["solved"] / stats["drawn"] if stats["drawn"] else None
-    if until_solved and stats["solved"] < n:
-        raise DemosError(
-            f"{name}: the expert solved only {stats['solved']} of {stats['drawn']} scenes "
-            f"drawn (max_draw_factor allows {max_draws}); failures: {stats['failed']}")
-    timing = {"scene_seconds_median": float(np.median(seconds)) if seconds else None,
-              "scene_seconds_total": float(np.sum(seconds))}
+    stats["scenes"] = len(kept)
+    rej = sum(stats["rejected"].values())
+    stats["rejected"] = dict(sorted(stats["rejected"].items()))
+    stats["rejection_rate"] = rej / (rej + len(kept)) if rej + len(kept) else None
+    stats["rejection_rate_by_reason"] = {k: v / (rej + len(kept)) for k, v in stats["rejected"].items()}
+    if len(kept) < n:
+        raise DemosError(f"{name}: only {len(kept)} certified scenes in {limit} indices; "
+                         f"rejections: {stats['rejected']}")
+    timing = {"expert_seconds_median_kept": float(np.median(seconds)) if seconds else None,
+              "expert_seconds_total_kept": float(np.sum(seconds))}
     return kept, {**stats, "timing": timing}
 
 
@@ -298,6 +309,9 @@ def build_demos(cfg, executor_factory: Callable[[int], object] | None = None) ->
     ranges = {"id": load_ranges(cfg.scenes_id), "ood": load_ranges(cfg.scenes_ood)}
     objects = OmegaConf.to_container(cfg.objects, resolve=True)
     setup = {
+        "objects": objects,
+        "ranges": {name: ranges["ood" if name == "eval_ood" else "id"].model_copy(
+            update={"id_prefix": PREFIX[name]}).model_dump(mode="json") for name in SETS},
         "densify": {f: getattr(dcfg, f) for f in dcfg.__dataclass_fields__},
         "expert": {f: list(v) if isinstance(v := getattr(ecfg, f), tuple) else v
                    for f in ecfg.__dataclass_fields__},
@@ -319,11 +333,9 @@ def build_demos(cfg, executor_factory: Callable[[int], object] | None = None) ->
     files = {}
     with executor_factory(jobs) as executor:
         for name in SETS:
-            split = "ood" if name == "eval_ood" else "id"
             results[name], stats[name] = run_set(
-                name, ranges[split], objects, seeds[name], sizes[name], setup,
-                executor=executor, workers=jobs, chunk=chunk, until_solved=name == "train",
-                max_draws=int(sizes[name] * factor) + 20, progress=progress)
+                name, seeds[name], sizes[name], setup, executor=executor, workers=jobs,
+                chunk=chunk, max_draws=int(sizes[name] * factor) + 20, progress=progress)
             # Each set is on disk as soon as it is done (a long run keeps what it finished).
             path = out / f"{name}.jsonl"
             _write_jsonl(path, (_record(s, r, with_reason=name != "train")

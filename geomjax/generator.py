@@ -61,6 +61,7 @@ class SceneRanges(BaseModel):
     max_step_ang: float = Field(gt=0)
     waypoints_per_opening: int = Field(ge=1)
     max_attempts: int = Field(ge=1)
+    max_certify_attempts: int = Field(default=20, ge=1)
     decimals: int = Field(ge=1, le=12)
 
     @field_validator("*", mode="after")
@@ -159,9 +160,16 @@ def generate_scene_detailed(ranges: SceneRanges, objects: Mapping[str, Mapping[s
     """
     rng = np.random.default_rng([seed, index])
     reasons: dict[str, int] = {}
+    certified = 0
     for _ in range(ranges.max_attempts):
         scene, reason = _attempt(ranges, objects, rng, index)
         if scene is not None and certify is not None:
+            if certified >= ranges.max_certify_attempts:
+                raise GeneratorConfigError(
+                    f"scene config: no certified {ranges.split} scene {index} in "
+                    f"{ranges.max_certify_attempts} layouts (scenes.max_certify_attempts); "
+                    f"rejections: {dict(sorted(reasons.items()))}")
+            certified += 1
             certificate, reason = certify(scene)
             if certificate is not None:
                 scene = scene.model_copy(update={"certificate": certificate})

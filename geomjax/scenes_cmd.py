@@ -31,7 +31,30 @@ def cmd_scenes(overrides: Sequence[str]) -> None:
     n = int(cfg.n)
     if n < 0:
         raise UsageError(f"n={n}: must be >= 0")
-    scenes = tqdm(generate_scenes(ranges, cfg.objects, n, int(cfg.seed)), total=n,
+    certify = None
+    if bool(cfg.get("certify", True)):
+        from geomjax.certify import Certifier
+        from geomjax.datasets import resolve_cache_dir, use_compilation_cache
+        from geomjax.verifier import kernel_config
+
+        use_compilation_cache(resolve_cache_dir("auto"))
+
+        try:
+            certify = Certifier.from_cfg(
+                {**cfg.densify, "dtype": str(cfg.verifier.dtype)},
+                {**cfg.expert, "dtype": str(cfg.verifier.dtype)},
+                kernel_config(cfg.verifier, cfg.reward),
+                densify_name=str(cfg.densify.get("name", "local")) if "name" in cfg.densify else "local")
+        except ValueError as err:
+            raise UsageError(str(err)) from None
+    scenes = tqdm(generate_scenes(ranges, cfg.objects, n, int(cfg.seed), certify), total=n,
                   desc=f"scenes {ranges.split}", unit="scene", disable=n < 50)
     count = save_scenes(scenes, cfg.out)
     print(f"wrote {count} {ranges.split} scenes to {cfg.out}")
+    if certify is not None and certify.seconds:
+        import numpy as np
+
+        tried = len(certify.seconds)
+        print(f"certified: {count} kept of {tried} layouts the expert tried "
+              f"(rejection rate {1 - count / tried:.1%}); expert median "
+              f"{np.median(certify.kept_seconds):.2f} s per kept scene")

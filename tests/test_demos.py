@@ -37,22 +37,21 @@ def test_sets_manifest_and_records(built):
     ids = []
     for name in SETS:
         stats = manifest["rejection"][name]
-        assert stats["drawn"] == stats["solved"] + sum(stats["failed"].values())
+        assert stats["scenes"] == manifest["counts"][name]
+        assert stats["layouts_tried"] == stats["scenes"] + sum(stats["rejected"].values())
+        assert 0 <= stats["rejection_rate"] < 1
         rows = read(out / f"{name}.jsonl")
         assert len(rows) == manifest["counts"][name]
         for row in rows:
             scene = row["scene"]
             assert scene["split"] == ("ood" if name == "eval_ood" else "id")
             ids.append(scene["id"])
-            if row["waypoints"] is not None:
-                assert len(row["waypoints"]) == scene["waypoints_per_opening"] * len(scene["openings"])
-                assert all(len(w) == 3 for w in row["waypoints"])
-            assert row["expert"]["ok"] == (row["waypoints"] is not None)
-        if name == "train":
-            assert all(r["waypoints"] is not None for r in rows)
-            assert stats["solved"] == 3
-        else:
-            assert stats["drawn"] == manifest["counts"][name]
+            # Every scene is certified: the expert's waypoints are in the scene itself.
+            assert len(row["waypoints"]) == scene["waypoints_per_opening"] * len(scene["openings"])
+            assert all(len(w) == 3 for w in row["waypoints"])
+            assert row["expert"]["ok"]
+            assert scene["certificate"]["waypoints"] == row["waypoints"]
+            assert "difficulty" in scene["certificate"]
     assert len(set(ids)) == len(ids)
     assert {i.split("-0")[0] for i in ids} == {"id-train", "id-eval", "ood-eval"}
 
@@ -87,10 +86,11 @@ def test_bad_settings_are_one_line_errors(tmp_path, capsys, override, expected):
 
 
 def test_train_set_that_cannot_be_filled_is_an_error(tmp_path, capsys):
-    """An expert with one expansion solves nothing: the run stops with the statistics."""
+    """An expert with one expansion certifies nothing: the run stops with the statistics."""
     argv = ["demos", f"out={tmp_path}", "n_train=1", "n_eval_id=0", "n_eval_ood=0",
             "jobs=1", "max_draw_factor=1", "expert.max_expansions=1",
-            "expert.heuristic_weights=[1.5]", "jax_cache_dir=null"]
+            "scenes_id.max_certify_attempts=1", "expert.heuristic_weights=[1.5]",
+            "jax_cache_dir=null"]
     assert main(argv) == 2
     err = capsys.readouterr().err
-    assert "solved only 0 of 21" in err and "no path within budget" in err
+    assert "only 0 certified scenes in 21 indices" in err and "no path within budget" in err

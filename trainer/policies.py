@@ -103,6 +103,35 @@ class StraightPolicy:
             s.limits.max_step_ang, STEP_FRACTION)) for s in scenes]
 
 
+class OpeningPolicy:
+    """Opening heuristics (geomjax.baselines.openings), answered as waypoints.
+
+    ``opening_centres``: K waypoints across each corridor at its y-centre, one fixed heading
+    (``planner.heading``, default 0). ``opening_best_heading``: per opening, independently,
+    the heading that fits it best and K waypoints on a passage of it at that heading.
+    """
+
+    kind = "waypoints"
+
+    def __init__(self, name: str, cfg: Mapping | None = None, **_: Any):
+        self.name = name
+        pcfg = dict((cfg or {}).get("planner") or {})
+        self.heading = float(pcfg.get("heading", 0.0))
+
+    def answer(self, scenes, notes):
+        from geomjax.baselines.openings import (opening_best_heading_waypoints,
+                                                opening_centres_waypoints)
+
+        outs = []
+        for scene in scenes:
+            if self.name == "opening_centres":
+                wps, seconds = _timed(lambda s=scene: opening_centres_waypoints(s, self.heading))
+            else:
+                wps, seconds = _timed(lambda s=scene: opening_best_heading_waypoints(s))
+            outs.append(PolicyOutput(waypoints=wps, plan_seconds=seconds))
+        return outs
+
+
 class ExpertPolicy:
     """The demonstrator itself (whole-scene A* + waypoint extraction): the upper bound."""
 
@@ -226,7 +255,8 @@ class LLMPolicy:
                 for g in groups]
 
 
-POLICIES = ("llm", "expert", "straight", "prm_subgoal", "astar_full", "rrtconnect")
+POLICIES = ("llm", "expert", "straight", "prm_subgoal", "astar_full", "rrtconnect",
+            "opening_centres", "opening_best_heading")
 
 
 def make_policy(name: str, cfg: Mapping, *, densifier=None, loaded=None,
@@ -242,4 +272,6 @@ def make_policy(name: str, cfg: Mapping, *, densifier=None, loaded=None,
         return AStarFullPolicy(cfg, densifier=densifier)
     if name in ("prm_subgoal", "rrtconnect"):
         return PlannerPolicy(name, cfg, kernel_cfg=kernel_cfg)
+    if name in ("opening_centres", "opening_best_heading"):
+        return OpeningPolicy(name, cfg)
     raise UsageError(f"policy={name}: unknown (one of {', '.join(POLICIES)})")

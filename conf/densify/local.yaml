@@ -26,7 +26,7 @@ max_nodes: 6000000       # lattice size limit: larger workspaces get coarser cel
 # Segment planning
 window_margin: 0.05       # repair window: the segment's own bounding box grown by this (m)
 max_expansions: 25        # repair budget per segment (A* expansions), then straight fallback; measured on 16 hard
-                          # ID scenes, heading-0 corridor centres pass 1/16 at 25, 5/16 at 50, 9/16 at 300
+                            # ID scenes, heading-0 corridor centres pass 1/16 at 25, 5/16 at 50, 9/16 at 300
 heuristic_weight: 1.5     # weighted A* (1 = optimal on the lattice; larger = faster, less optimal)
 straight_first: true      # use a segment's straight interpolation when it is free (no search)
 straight_step_fraction: 0.95  # straight interpolation (and fallback) steps at this fraction of the C4 limits

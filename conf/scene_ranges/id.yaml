@@ -32,4 +32,5 @@ max_step_lin: 0.25               # C4 translation limit per dense step (m)
 max_step_ang: 0.2618             # C4 rotation limit per dense step (rad, 15 degrees)
 waypoints_per_opening: 3         # K: waypoints the model writes per opening
 max_attempts: 200                # draws per scene before the config is declared impossible
+max_certify_attempts: 20         # layouts per scene the expert may reject before the config is declared impossible
 decimals: 4                      # every number in the scene JSON is rounded to this many decimals
