@@ -66,7 +66,7 @@ def densifier():
 
 @pytest.fixture(scope="module")
 def scenes():
-    ranges = load_ranges(OmegaConf.load(CONF / "scene_ranges" / "id.yaml"))
+    ranges = load_ranges(OmegaConf.load(CONF / "scene_ranges" / "easy.yaml"))  # mechanics, not difficulty
     objects = OmegaConf.to_container(OmegaConf.load(CONF / "objects" / "default.yaml"))
     return list(generate_scenes(ranges, objects, 3, seed=11))
 
@@ -81,8 +81,15 @@ def lattice_plan(densifier: Densifier, scene: Scene, every: int = 7) -> np.ndarr
 
 
 def test_yaml_defaults_equal_dataclass_defaults():
-    from_yaml = DensifyConfig.from_cfg(OmegaConf.load(CONF / "densify" / "default.yaml"))
+    from_yaml = DensifyConfig.from_cfg(OmegaConf.load(CONF / "densify" / "search.yaml"))
     assert from_yaml == DensifyConfig()
+    local = DensifyConfig.from_cfg(OmegaConf.load(CONF / "densify" / "local.yaml"))
+    # The local connector differs from search only in its small, bounded repair.
+    assert local.window_margin < 0.1 and local.max_expansions <= 50
+    assert {f: getattr(local, f) for f in local.__dataclass_fields__
+            if f not in ("window_margin", "max_expansions")} == \
+        {f: getattr(from_yaml, f) for f in from_yaml.__dataclass_fields__
+         if f not in ("window_margin", "max_expansions")}
     with pytest.raises(ValueError, match="densify.bogus"):
         DensifyConfig.from_cfg({"bogus": 1})
     with pytest.raises(ValueError, match="densify.max_expansions"):

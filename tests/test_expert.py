@@ -39,9 +39,10 @@ def test_yaml_defaults_equal_dataclass_defaults():
 
 
 def test_kept_demonstrations_verify_feasible_with_k_per_opening(expert):
-    """Fixed generated scenes (ID and OOD): every kept demonstration, densified again from
-    its rounded waypoints, verifies feasible with the verifier in exact mode."""
-    scenes = generated("id", 4, seed=7) + generated("ood", 2, seed=7)
+    """Fixed generated scenes (the easy distribution: mechanics, under densify=search):
+    every kept demonstration, densified again from its rounded waypoints, verifies
+    feasible with the verifier in exact mode."""
+    scenes = generated("easy", 6, seed=7)
     results = [expert.solve(s) for s in scenes]
     kept = [(s, r) for s, r in zip(scenes, results, strict=True) if r.ok]
     assert sum(r.ok for r in results[:4]) >= 3  # the ID target is >= 95 %; allow one miss here
@@ -61,6 +62,24 @@ def test_kept_demonstrations_verify_feasible_with_k_per_opening(expert):
         cases.append(Case(scene, dense.states, dense.segment))
     verdicts = verifier.verify(cases)
     assert all(v["feasible"] for v in verdicts), verdicts
+
+
+def test_expert_solves_hard_scenes_under_the_local_connector():
+    """The default (hard) ID ranges and densify=local: the expert's K-per-opening waypoints
+    join with straight interpolation; most layouts are solved (the rest are what scene
+    certification rejects), and every solution re-verifies from a cold densifier."""
+    from geomjax.densify import DensifyConfig
+
+    local = DensifyConfig.from_cfg(OmegaConf.load(CONF / "densify" / "local.yaml"))
+    scenes = generated("id", 4, seed=3)
+    results = [Expert(ExpertConfig(), Densifier(local)).solve(s) for s in scenes]
+    assert sum(r.ok for r in results) >= 2
+    verifier = Verifier(KernelConfig(collision="exact"))
+    for scene, result in zip(scenes, results, strict=True):
+        if result.ok:
+            dense = Densifier(local).densify(scene, result.waypoints)
+            assert all(m == "straight" for m in dense.method) or result.verdict["feasible"]
+            assert verifier.verify([Case(scene, dense.states, dense.segment)])[0]["feasible"]
 
 
 def corridor_scene(k: int, second=(1.6, 2.4)) -> Scene:

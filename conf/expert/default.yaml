@@ -7,3 +7,6 @@ opening_tolerance: 0.05         # the path's centre must come this close to ever
 decimals: 4                     # waypoints are rounded like the text the model writes, then verified as rounded
 verify_collision: exact         # collision mode of the final feasibility check (DESIGN.md: exact)
 dtype: float32                  # precision of the final verification
+chain: true                     # first choose K waypoints per opening among the path's states so that every segment is free as the local connector's straight interpolation (a layered graph + DP); then the extractions above
+chain_candidates: 28            # candidate path states per opening in that layered graph
+chain_exact: false              # false: chain segments are checked with the lattice's clearance (rounding the waypoints cannot flip a verdict); true: against the exact scene
