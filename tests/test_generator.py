@@ -20,14 +20,27 @@ def ranges(split: str, **changes):
     return load_ranges(data)
 
 
-def measured(scene):
-    """The drawn quantities, recovered from a scene: what the ranges constrain."""
-    narrow, longest = extents(build_shape(scene.object.name, OBJECTS[scene.object.name]))
+def measured(scene, r=None):
+    """The drawn quantities, recovered from a scene: what the ranges constrain. With the
+    heading-0 reference, corridors of thin walls are reported as corridor_frac_thin, and a
+    convex object's corridors (floored at narrowest + slack) are not reported."""
+    poly = build_shape(scene.object.name, OBJECTS[scene.object.name])
+    narrow, longest = extents(poly)
+    h0 = max(y for _, y in poly) - min(y for _, y in poly)
     height = scene.workspace.y[1]
     widths = [o.y[1] - o.y[0] for o in scene.openings]
     gaps = [b.x[0] - a.x[1] for a, b in zip(scene.openings, scene.openings[1:], strict=False)]
+    thin_frac, thick_frac = [], []
+    if r is not None and r.corridor_reference == "heading0":
+        if scene.object.name != "bar":  # the only convex model
+            for o, w in zip(scene.openings, widths, strict=True):
+                thin = r.corridor_frac_thin is not None and o.x[1] - o.x[0] < r.thin_wall - 1e-4
+                (thin_frac if thin else thick_frac).append(w / h0)
+    else:
+        thick_frac = [(w - narrow) / (longest - narrow) for w in widths]
     return {
-        "corridor_frac": [(w - narrow) / (longest - narrow) for w in widths],
+        "corridor_frac": thick_frac,
+        "corridor_frac_thin": thin_frac,
         "gap_frac": [g / longest for g in gaps],
         "start_y_frac": [scene.start[1] / height], "goal_y_frac": [scene.goal[1] / height],
         "start_phi": [scene.start[2]], "goal_phi": [scene.goal[2]],
@@ -64,7 +77,7 @@ def test_id_ranges_respected(id_scenes):
         assert scene.split == "id" and scene.id.startswith("id-")
         assert r.num_openings[0] <= len(scene.openings) <= r.num_openings[1]
         assert len(scene.obstacles) == 2 * len(scene.openings)
-        for name, values in measured(scene).items():
+        for name, values in measured(scene, r).items():
             for v in values:
                 assert inside(v, getattr(r, name)), (scene.id, name, v)
 
@@ -73,8 +86,9 @@ def test_ood_outside_id_ranges(ood_scenes):
     id_r = ranges("id")
     for scene in ood_scenes:
         assert scene.split == "ood"
-        m = measured(scene)
-        for name in ("corridor_frac", "gap_frac", "start_y_frac", "goal_y_frac", "start_phi", "goal_phi"):
+        m = measured(scene, id_r)
+        for name in ("corridor_frac", "corridor_frac_thin", "gap_frac", "start_y_frac",
+                     "goal_y_frac", "start_phi", "goal_phi", "wall_thickness"):
             for v in m[name]:
                 assert not inside(v, getattr(id_r, name), tol=-2e-3), (scene.id, name, v)
 
@@ -111,7 +125,8 @@ def test_start_and_goal_are_free_and_inside(id_scenes, ood_scenes):
     [
         ({"gap_frac": [[1.3, 0.7]]}, "scenes.gap_frac"),
         ({"objects": ["I", "Z"]}, "unknown object"),
-        ({"corridor_frac": [[0.2, 1.5]]}, "scenes.corridor_frac"),
+        ({"corridor_frac": [[0.2, 2.5]]}, "scenes.corridor_frac"),
+        ({"corridor_reference": "bogus"}, "scenes.corridor_reference"),
         ({"num_openings": [3, 2]}, "num_openings"),
         ({"wall_thickness": [[0.0, 0.5]]}, "scenes.wall_thickness"),
         ({"bogus": 1}, "scenes.bogus"),
@@ -126,3 +141,53 @@ def test_impossible_layout_reported():
     r = ranges("id", workspace_width=[[5.0, 5.0]], max_attempts=20)
     with pytest.raises(GeneratorConfigError, match="no valid id scene in 20 draws"):
         list(generate_scenes(r, OBJECTS, 1, seed=0))
+
+
+def test_easy_ranges_keep_the_previous_distribution():
+    """easy.yaml is the previous default: corridors drawn between narrowest and longest."""
+    r = ranges("easy")
+    assert r.corridor_reference == "extents" and r.corridor_frac_thin is None
+    for scene in generate_scenes(r, OBJECTS, 20, seed=0):
+        for name, values in measured(scene, r).items():
+            for v in values:
+                assert inside(v, getattr(r, name)), (scene.id, name, v)
+
+
+def test_hard_ranges_demand_tilted_passage_offsets_and_short_gaps(id_scenes):
+    """The mechanisms of id.yaml occur: slots narrower than the heading-0 cross-section,
+    consecutive corridors offset by more than their width, gaps below the longest extent."""
+    narrow_slot = offset = short = 0
+    for scene in id_scenes:
+        poly = build_shape(scene.object.name, OBJECTS[scene.object.name])
+        h0 = max(y for _, y in poly) - min(y for _, y in poly)
+        _, longest = extents(poly)
+        ops = scene.openings
+        narrow_slot += any(o.y[1] - o.y[0] < h0 for o in ops)
+        offset += any(abs((b.y[0] + b.y[1]) / 2 - (a.y[0] + a.y[1]) / 2) > (a.y[1] - a.y[0])
+                      for a, b in zip(ops, ops[1:], strict=False))
+        short += all(b.x[0] - a.x[1] < longest for a, b in zip(ops, ops[1:], strict=False))
+    n = len(id_scenes)
+    assert narrow_slot >= 0.5 * n and offset >= 0.4 * n and short == n
+
+
+def test_certified_scenes_carry_a_reverifiable_certificate():
+    """narrowpass scenes' certification: every scene carries the expert's K-per-opening
+    waypoints, which densify (densify=local) and verify feasible in exact mode; the bytes
+    are the same on a second run."""
+    from geomjax.certify import Certifier, reverify
+    from geomjax.densify import Densifier, DensifyConfig
+
+    local = OmegaConf.to_container(OmegaConf.load(conf_dir() / "densify" / "local.yaml"))
+    expert = OmegaConf.to_container(OmegaConf.load(conf_dir() / "expert" / "default.yaml"))
+    r = ranges("id")
+    first = list(generate_scenes(r, OBJECTS, 2, seed=5, certify=Certifier.from_cfg(local, expert)))
+    again = list(generate_scenes(r, OBJECTS, 2, seed=5, certify=Certifier.from_cfg(local, expert)))
+    assert [s.to_json() for s in first] == [s.to_json() for s in again]
+    densifier = Densifier(DensifyConfig.from_cfg(local))
+    for scene in first:
+        cert = scene.certificate
+        assert len(cert["waypoints"]) == scene.waypoints_per_opening * len(scene.openings)
+        assert cert["densify"] == "local" and cert["dense_states"] > 0 and cert["plan_length"] > 0
+        assert len(cert["difficulty"]["openings"]) == len(scene.openings)
+        assert reverify(scene, densifier)["feasible"]
+        assert '"certificate"' in scene.to_json()
