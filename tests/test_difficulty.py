@@ -93,3 +93,19 @@ def test_narrow_slot_defeats_corridor_centres_but_not_the_expert(local):
     assert verify_dense(scene, [local.densify(scene, result.waypoints)], kernel)[0]["feasible"]
     best = opening_best_heading_waypoints(scene)
     assert best.shape == (3, 3) and abs(best[0, 2]) > 0.05  # tilted, not heading 0
+
+
+def test_difficulty_figure_is_written(local, tmp_path):
+    from geomjax.difficulty_plot import save_difficulty_figure
+    from geomjax.plot import Plan
+
+    scene = door_scene("T", [(4.0, 4.08, 2.55, 3.45), (5.2, 5.5, 2.4, 3.6)])
+    kernel = KernelConfig(collision="exact")
+    plans = []
+    for label, wps in (("opening_centres", opening_centres_waypoints(scene)),
+                       ("opening_best_heading", opening_best_heading_waypoints(scene))):
+        dense = local.densify(scene, wps)
+        plans.append(Plan(scene=scene, waypoints=wps, states=dense.states, label=label,
+                          verdict=verify_dense(scene, [dense], kernel)[0]))
+    out = save_difficulty_figure([scene], plans, tmp_path / "difficulty.png")
+    assert out.exists() and out.stat().st_size > 10_000
