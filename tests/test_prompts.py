@@ -62,11 +62,16 @@ def test_prompt_holds_every_number_the_verifier_uses(scenes, decimals):
         ws = f"x [{num(scene.workspace.x[0])},{num(scene.workspace.x[1])}]"
         assert ws in text
         for k, o in enumerate(scene.openings, start=1):
-            line = (f"{k}: x [{num(o.x[0])},{num(o.x[1])}], free y [{num(o.y[0])},{num(o.y[1])}], "
-                    f"width {num(o.y[1] - o.y[0])}")
+            line = (f"{k}: wall x [{num(o.x[0])},{num(o.x[1])}] (thickness {num(o.x[1] - o.x[0])}), "
+                    f"free y [{num(o.y[0])},{num(o.y[1])}] (width {num(o.y[1] - o.y[0])}, "
+                    f"centre {num((o.y[0] + o.y[1]) / 2)})")
             assert line in text
         for k, (a, b) in enumerate(zip(scene.openings[:-1], scene.openings[1:], strict=True), start=1):
-            assert f"gap {k}-{k + 1}: {num(b.x[0] - a.x[1])} free in x" in text
+            shift = (b.y[0] + b.y[1]) / 2 - (a.y[0] + a.y[1]) / 2
+            assert (f"gap {k}-{k + 1}: {num(b.x[0] - a.x[1])} free in x, next centre shifted "
+                    f"{num(shift)} in y") in text
+        verts = np.asarray(scene.object.vertices)
+        assert f"cross-section {num(verts[:, 1].max() - verts[:, 1].min())} across" in text
         # No number carries more decimals than configured.
         for token in re.findall(r"\d+\.(\d+)", text):
             assert len(token) <= decimals
