@@ -75,7 +75,7 @@ def main() -> None:
     for split, scenes in splits.items():
         for dname, densifier in dens.items():
             for row, fn in waypoint_rows.items():
-                if row in skip:
+                if row in skip or f"{row} [densify={dname}]" in skip:
                     continue
                 ok, secs = [], []
                 for scene in scenes:
@@ -90,7 +90,7 @@ def main() -> None:
                     wps = np.asarray(scene.certificate["waypoints"])
                     ok.append(verify_dense(scene, [densifier.densify(scene, wps)], kernel)[0]["feasible"])
                 record(f"certificate [densify={dname}]", split, ok, [])
-            if "expert" not in skip:
+            if "expert" not in skip and f"expert [densify={dname}]" not in skip:
                 expert = Expert(expert_cfg, densifier)
                 ok, secs = [], []
                 for scene in scenes:

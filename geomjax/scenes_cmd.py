@@ -44,7 +44,7 @@ def cmd_scenes(overrides: Sequence[str]) -> None:
                 {**cfg.densify, "dtype": str(cfg.verifier.dtype)},
                 {**cfg.expert, "dtype": str(cfg.verifier.dtype)},
                 kernel_config(cfg.verifier, cfg.reward),
-                densify_name=str(cfg.densify.get("name", "local")) if "name" in cfg.densify else "local")
+                densify_name=_densify_name(cfg.densify))
         except ValueError as err:
             raise UsageError(str(err)) from None
     scenes = tqdm(generate_scenes(ranges, cfg.objects, n, int(cfg.seed), certify), total=n,
@@ -58,3 +58,14 @@ def cmd_scenes(overrides: Sequence[str]) -> None:
         print(f"certified: {count} kept of {tried} layouts the expert tried "
               f"(rejection rate {1 - count / tried:.1%}); expert median "
               f"{np.median(certify.kept_seconds):.2f} s per kept scene")
+
+
+def _densify_name(densify) -> str:
+    """Which conf/densify/*.yaml the composed densify group equals ("custom" if none)."""
+    from omegaconf import OmegaConf
+
+    mine = OmegaConf.to_container(densify, resolve=True)
+    for path in sorted(conf_path("densify").glob("*.yaml")):
+        if OmegaConf.to_container(OmegaConf.load(path), resolve=True) == mine:
+            return path.stem
+    return "custom"
