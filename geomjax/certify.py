@@ -36,6 +36,7 @@ class Certifier:
         self.difficulty = difficulty
         self.seconds: list[float] = []  # expert time per call (kept and rejected scenes)
         self.kept_seconds: list[float] = []
+        self.rejected: dict[str, int] = {}  # layouts the expert could not solve, by reason
 
     @classmethod
     def from_cfg(cls, densify: Mapping | None, expert: Mapping | None, kernel=None,
@@ -54,6 +55,7 @@ class Certifier:
         seconds = time.perf_counter() - t0
         self.seconds.append(seconds)
         if not result.ok:
+            self.rejected[result.reason] = self.rejected.get(result.reason, 0) + 1
             return None, result.reason
         self.kept_seconds.append(seconds)
         states = result.dense.states

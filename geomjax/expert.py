@@ -290,7 +290,8 @@ class Expert:
             for dist in self.cfg.entry_distances:
                 idx, why = extract_indices(path, scene, dist, self.cfg.opening_tolerance)
                 if idx is None:
-                    reason = reason if reason == NOT_FEASIBLE else why
+                    # The chain's reason (if it failed) says more than the extraction's.
+                    reason = reason if reason in (NOT_FEASIBLE, NO_CHAIN) else why
                     continue
                 wps = np.round(path[idx], self.cfg.decimals) + 0.0  # + 0.0: no -0.0 in JSON
                 key = wps.tobytes()

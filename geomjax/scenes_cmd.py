@@ -58,6 +58,8 @@ def cmd_scenes(overrides: Sequence[str]) -> None:
         print(f"certified: {count} kept of {tried} layouts the expert tried "
               f"(rejection rate {1 - count / tried:.1%}); expert median "
               f"{np.median(certify.kept_seconds):.2f} s per kept scene")
+        for reason, count in sorted(certify.rejected.items()):
+            print(f"  rejected {count / tried:.1%} ({count}): {reason}")
 
 
 def _densify_name(densify) -> str:
