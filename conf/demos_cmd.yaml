@@ -3,7 +3,7 @@ defaults:
   - scene_ranges@scenes_id: id    # ID scene ranges, conf/scene_ranges/id.yaml (train and eval_id)
   - scene_ranges@scenes_ood: ood  # OOD scene ranges, conf/scene_ranges/ood.yaml (eval_ood)
   - objects: default         # object model sizes
-  - densify: default         # densifier used by the expert and for its checks
+  - densify: local         # densifier used by the expert and for its checks
   - expert: default          # whole-scene planner and waypoint extraction
   - verifier: default        # substeps and dtype of the checks (the expert verifies in exact mode)
   - reward: default          # cost weights of the recorded verdicts
@@ -20,4 +20,3 @@ max_draw_factor: 1.5    # train: give up after drawing n_train * this + 20 scene
 jobs: 2                 # worker processes (1: in this process); output is the same for any value
 chunk: 4                # scenes per task sent to a worker
 progress: auto          # tqdm progress bar: true, false, or auto (when stderr is a terminal)
-jax_cache_dir: auto     # JAX persistent compilation cache: auto (~/.cache/narrowpass/jax), a folder, or null (off)

@@ -4,7 +4,7 @@
 defaults:
   - verifier: default  # checks for plans without a verdict (verifier=paper: the paper's)
   - reward: default    # cost weights and alpha for the reward shown in panel titles
-  - densify: default   # the densifier for plans given as waypoints (conf/densify/default.yaml)
+  - densify: local   # the densifier for plans given as waypoints (conf/densify/local.yaml)
   - runtime: default       # JAX compilation cache (runtime.compile_cache=null: off)
   - _self_
 scenes: null         # JSONL scene file: drawn alone, or (with plans=) looked up by a record's scene_id
@@ -16,4 +16,5 @@ out: scenes.png      # figure path; the suffix picks the format (.png or .pdf)
 n: 6                 # how many panels (grid) or scene rows (compare), from the top
 columns: 3           # grid columns (compare mode: one column per label instead)
 every: 4             # draw the object's footprint at every this-many dense states
+difficulty: false    # true: the difficulty figure (heading ranges that fit each opening, then each label's plan per scene)
 dpi: 110             # resolution of PNG output (dots per inch)

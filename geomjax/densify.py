@@ -77,6 +77,12 @@ class DensifyConfig:
             raise ValueError(f"densify.cache_scenes must be an integer >= 1, got {self.cache_scenes!r}")
 
     @classmethod
+    def local(cls) -> DensifyConfig:
+        """``densify=local`` (conf/densify/local.yaml, the commands' default): the local
+        connector. ``DensifyConfig()`` itself is ``densify=search``."""
+        return cls(window_margin=0.05, max_expansions=25)
+
+    @classmethod
     def from_cfg(cls, cfg: Mapping | None) -> DensifyConfig:
         """From a mapping (a Hydra ``densify`` group); unknown keys are an error naming them."""
         return config_from_mapping(cls, cfg, "densify")

@@ -201,6 +201,10 @@ def _plot_scenes(cfg, out: Path, n: int, columns: int, every: int, dpi: int) -> 
     if not scenes:
         raise UsageError(f"scenes={cfg.scenes}: the file holds no scenes"
                          + (" with the given ids" if ids else ""))
+    if bool(cfg.difficulty):
+        from geomjax.difficulty_plot import save_difficulty_figure
+
+        return save_difficulty_figure(scenes, [], out, dpi=dpi, every=every)
     return save_scene_grid(scenes, out, columns=columns, dpi=dpi, every=every)
 
 
@@ -234,6 +238,11 @@ def _plot_plans(cfg, files: list[str], out: Path, n: int, columns: int, every: i
     except PlotError as err:
         first = next(p for p in plans if p.states is None and p.waypoints is not None)
         raise PlotError(f"{first.where}: {err}") from None
+    if bool(cfg.difficulty):
+        from geomjax.difficulty_plot import save_difficulty_figure
+
+        scenes = list({p.key: p.scene for p in plans}.values())
+        return save_difficulty_figure(scenes, plans, out, dpi=dpi, every=every)
     if compare:
         return save_comparison(plans, out, dpi=dpi, every=every)
     return save_plan_grid(plans, out, columns=columns, dpi=dpi, every=every)

@@ -31,7 +31,43 @@ def cmd_scenes(overrides: Sequence[str]) -> None:
     n = int(cfg.n)
     if n < 0:
         raise UsageError(f"n={n}: must be >= 0")
-    scenes = tqdm(generate_scenes(ranges, cfg.objects, n, int(cfg.seed)), total=n,
+    certify = None
+    if bool(cfg.get("certify", True)):
+        from geomjax.certify import Certifier
+        from geomjax.verifier import kernel_config
+
+        try:
+            certify = Certifier.from_cfg(
+                {**cfg.densify, "dtype": str(cfg.verifier.dtype)},
+                {**cfg.expert, "dtype": str(cfg.verifier.dtype)},
+                kernel_config(cfg.verifier, cfg.reward),
+                densify_name=_densify_name(cfg.densify))
+        except ValueError as err:
+            raise UsageError(str(err)) from None
+    scenes = tqdm(generate_scenes(ranges, cfg.objects, n, int(cfg.seed), certify), total=n,
                   desc=f"scenes {ranges.split}", unit="scene", disable=n < 50)
     count = save_scenes(scenes, cfg.out)
     print(f"wrote {count} {ranges.split} scenes to {cfg.out}")
+    if certify is not None and certify.seconds:
+        import numpy as np
+
+        tried = len(certify.seconds)
+        print(f"certified: {count} kept of {tried} layouts the expert tried "
+              f"(rejection rate {1 - count / tried:.1%}); expert median "
+              f"{np.median(certify.kept_seconds):.2f} s per kept scene")
+        for reason, count in sorted(certify.rejected.items()):
+            print(f"  rejected {count / tried:.1%} ({count}): {reason}")
+
+
+def _densify_name(densify) -> str:
+    """Which conf/densify/*.yaml the composed densify group equals ("custom" if none)."""
+    from omegaconf import OmegaConf
+
+    from geomjax.compose import compose
+
+    mine = OmegaConf.to_container(densify, resolve=True)
+    for path in sorted(conf_path("densify").glob("*.yaml")):
+        preset = compose("densify_cmd", [f"densify={path.stem}"], allow_missing=True).densify
+        if OmegaConf.to_container(preset, resolve=True) == mine:
+            return path.stem
+    return "custom"

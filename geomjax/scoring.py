@@ -95,7 +95,7 @@ class ScoringConfig:
 
     verifier: VerifierConfig = field(default_factory=VerifierConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
-    densify: DensifyConfig = field(default_factory=DensifyConfig)
+    densify: DensifyConfig = field(default_factory=DensifyConfig.local)  # the commands' default
     tolerant_parse: bool = False
 
     def __post_init__(self) -> None:

@@ -64,3 +64,15 @@ def test_model_generation_and_prompt_groups_are_typed():
         GenerationConfig.from_cfg({"max_new_tokens": "lots"})
     with pytest.raises(PromptError, match="prompt.strip_zeros: bad value"):
         PromptConfig.from_cfg({"strip_zeros": "no"})
+
+
+def test_densify_presets_equal_their_dataclass_constructors():
+    from geomjax.compose import compose
+    from geomjax.densify import DensifyConfig
+    from geomjax.scoring import ScoringConfig
+
+    def preset(name):
+        return DensifyConfig.from_cfg(compose("densify_cmd", [f"densify={name}"], allow_missing=True).densify)
+
+    assert preset("search") == DensifyConfig()
+    assert preset("local") == DensifyConfig.local() == ScoringConfig().densify
