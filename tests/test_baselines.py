@@ -287,3 +287,16 @@ def test_bad_settings_name_the_field():
         PRMSubgoalPlanner({"max_rounds": 2.5})
     with pytest.raises(PlannerConfigError, match="unknown planner"):
         make_planner("rrt_star")
+
+
+def test_travel_axis_follows_the_wall_even_when_openings_zig_zag():
+    """A y offset between openings larger than the gap must not turn the axis to y."""
+    scene = Scene.model_validate({
+        "id": "zz", "split": "id", "workspace": {"x": [0.0, 8.0], "y": [0.0, 8.0]},
+        "obstacles": [{"x": [3.0, 3.05], "y": [0.0, 1.0]}, {"x": [3.0, 3.05], "y": [1.8, 8.0]},
+                      {"x": [3.6, 3.65], "y": [0.0, 5.0]}, {"x": [3.6, 3.65], "y": [5.8, 8.0]}],
+        "openings": [{"x": [3.0, 3.05], "y": [1.0, 1.8]}, {"x": [3.6, 3.65], "y": [5.0, 5.8]}],
+        "object": {"name": "bar", "vertices": [[-0.3, -0.1], [0.3, -0.1], [0.3, 0.1], [-0.3, 0.1]]},
+        "start": [1.0, 1.4, 0.0], "goal": [7.0, 5.4, 0.0],
+        "limits": {"max_step_lin": 0.25, "max_step_ang": 0.2618}, "waypoints_per_opening": 1})
+    assert travel_axes(scene) == [(0, 1.0), (0, 1.0)]

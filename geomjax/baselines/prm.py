@@ -119,18 +119,41 @@ class Region:
 def travel_axes(scene: Scene) -> list[tuple[int, float]]:
     """(axis, sign) of travel through each opening: 0 = x, 1 = y; sign +1 or -1.
 
-    Taken from the dominant component of (next opening's centre or the goal) minus
-    (previous opening's centre or the start): the generator's scenes travel in +x, a
-    hand-made scene may go any way.
+    The axis is the wall's: an opening whose x-interval its wall rectangles share (they
+    flank it in y) is crossed along x, and the other way round. Only an opening with no
+    such wall (a hand-made scene) falls back to the dominant component of (next opening's
+    centre or the goal) minus (previous opening's centre or the start). The sign always
+    comes from that displacement. (Zig-zag scenes, whose corridor offsets exceed their
+    gaps, made the displacement rule pick the wrong axis.)
     """
     centres = [np.array([(o.x[0] + o.x[1]) / 2, (o.y[0] + o.y[1]) / 2]) for o in scene.openings]
     points = [np.asarray(scene.start[:2])] + centres + [np.asarray(scene.goal[:2])]
     out = []
-    for i in range(len(centres)):
+    for i, opening in enumerate(scene.openings):
         d = points[i + 2] - points[i]
-        axis = int(abs(d[1]) > abs(d[0]))
+        axis = _wall_axis(scene, opening)
+        if axis is None:
+            axis = int(abs(d[1]) > abs(d[0]))
         out.append((axis, 1.0 if d[axis] >= 0 else -1.0))
     return out
+
+
+def _wall_axis(scene: Scene, opening, tol: float = 1e-6) -> int | None:
+    """0 if wall rectangles share the opening's x-interval and touch it in y, 1 for the
+    transpose, None if neither (or both)."""
+    def flanks(axis: int) -> bool:
+        span, cross = (opening.x, opening.y) if axis == 0 else (opening.y, opening.x)
+        for ob in scene.obstacles:
+            o_span, o_cross = (ob.x, ob.y) if axis == 0 else (ob.y, ob.x)
+            if (abs(o_span[0] - span[0]) <= tol and abs(o_span[1] - span[1]) <= tol
+                    and (abs(o_cross[1] - cross[0]) <= tol or abs(o_cross[0] - cross[1]) <= tol)):
+                return True
+        return False
+
+    along_x, along_y = flanks(0), flanks(1)
+    if along_x != along_y:
+        return 0 if along_x else 1
+    return None
 
 
 def subgoal_regions(scene: Scene, depth: tuple[float, float]) -> list[Region]:
