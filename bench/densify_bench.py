@@ -35,6 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
+from geomjax.compose import scene_ranges
+
 ROOT = Path(__file__).resolve().parent.parent
 for _path in (ROOT, ROOT / "bench"):
     if str(_path) not in sys.path:
@@ -56,7 +58,7 @@ CPU = CpuMonitor()
 
 
 def scenes(split: str, n: int, seed: int):
-    ranges = load_ranges(OmegaConf.load(CONF / "scene_ranges" / f"{split}.yaml"))
+    ranges = load_ranges(scene_ranges(split))
     objects = OmegaConf.to_container(OmegaConf.load(CONF / "objects" / "default.yaml"))
     return list(generate_scenes(ranges, objects, n, seed))
 

@@ -29,9 +29,11 @@ sys.path.insert(0, str(ROOT))
 
 
 def _densifier(name: str):
+    from geomjax.compose import compose
     from geomjax.densify import Densifier, DensifyConfig
 
-    return Densifier(DensifyConfig.from_cfg(yaml.safe_load((ROOT / f"conf/densify/{name}.yaml").read_text())))
+    preset = compose("densify_cmd", [f"densify={name}"], allow_missing=True).densify
+    return Densifier(DensifyConfig.from_cfg(preset))
 
 
 def main() -> None:

@@ -37,6 +37,8 @@ import sys
 import time
 from pathlib import Path
 
+from geomjax.compose import scene_ranges
+
 ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
@@ -54,7 +56,7 @@ def scene_prompt():
     from geomjax.compose import conf_dir
     from geomjax.generator import generate_scenes, load_ranges
 
-    ranges = OmegaConf.to_container(OmegaConf.load(conf_dir() / "scene_ranges" / "id.yaml"))
+    ranges = OmegaConf.to_container(scene_ranges("id"))
     objects = OmegaConf.to_container(OmegaConf.load(conf_dir() / "objects" / "default.yaml"))
     scene = next(s for s in generate_scenes(load_ranges(ranges), objects, 20, 0)
                  if len(s.openings) == 3)

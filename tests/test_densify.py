@@ -12,6 +12,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from geomjax.cli import main
+from geomjax.compose import scene_ranges
 from geomjax.densify import Densifier, DensifyConfig, straight_segment, verify_dense
 from geomjax.generator import generate_scenes, load_ranges
 from geomjax.scene import Scene
@@ -66,7 +67,7 @@ def densifier():
 
 @pytest.fixture(scope="module")
 def scenes():
-    ranges = load_ranges(OmegaConf.load(CONF / "scene_ranges" / "easy.yaml"))  # mechanics, not difficulty
+    ranges = load_ranges(scene_ranges("easy"))  # mechanics, not difficulty
     objects = OmegaConf.to_container(OmegaConf.load(CONF / "objects" / "default.yaml"))
     return list(generate_scenes(ranges, objects, 3, seed=11))
 
@@ -83,7 +84,7 @@ def lattice_plan(densifier: Densifier, scene: Scene, every: int = 7) -> np.ndarr
 def test_yaml_defaults_equal_dataclass_defaults():
     from_yaml = DensifyConfig.from_cfg(OmegaConf.load(CONF / "densify" / "search.yaml"))
     assert from_yaml == DensifyConfig()
-    local = DensifyConfig.from_cfg(OmegaConf.load(CONF / "densify" / "local.yaml"))
+    local = DensifyConfig.local()
     # The local connector differs from search only in its small, bounded repair.
     assert local.window_margin < 0.1 and local.max_expansions <= 50
     assert {f: getattr(local, f) for f in local.__dataclass_fields__

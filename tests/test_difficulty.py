@@ -78,8 +78,7 @@ def test_heading_runs_and_best_heading():
 
 @pytest.fixture(scope="module")
 def local():
-    cfg = OmegaConf.to_container(OmegaConf.load(CONF / "densify" / "local.yaml"))
-    return Densifier(DensifyConfig.from_cfg(cfg))
+    return Densifier(DensifyConfig.local())
 
 
 def test_narrow_slot_defeats_corridor_centres_but_not_the_expert(local):

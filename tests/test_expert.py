@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
+from geomjax.compose import scene_ranges
 from geomjax.densify import Densifier
 from geomjax.expert import NO_PATH, Expert, ExpertConfig, extract_indices
 from geomjax.generator import generate_scenes, load_ranges
@@ -20,7 +21,7 @@ CONF = Path(__file__).resolve().parents[1] / "conf"
 
 
 def generated(split: str, n: int, seed: int) -> list[Scene]:
-    ranges = load_ranges(OmegaConf.load(CONF / "scene_ranges" / f"{split}.yaml"))
+    ranges = load_ranges(scene_ranges(split))
     objects = OmegaConf.to_container(OmegaConf.load(CONF / "objects" / "default.yaml"))
     return list(generate_scenes(ranges, objects, n, seed))
 
@@ -70,7 +71,7 @@ def test_expert_solves_hard_scenes_under_the_local_connector():
     certification rejects), and every solution re-verifies from a cold densifier."""
     from geomjax.densify import DensifyConfig
 
-    local = DensifyConfig.from_cfg(OmegaConf.load(CONF / "densify" / "local.yaml"))
+    local = DensifyConfig.local()
     scenes = generated("id", 4, seed=3)
     results = [Expert(ExpertConfig(), Densifier(local)).solve(s) for s in scenes]
     assert sum(r.ok for r in results) >= 2

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import numpy as np
 import pytest
 import shapely
 from omegaconf import OmegaConf
 
-from geomjax.compose import conf_dir
+from geomjax.compose import conf_dir, scene_ranges
 from geomjax.generator import GeneratorConfigError, generate_scenes, load_ranges
 from geomjax.shapes import build_shape, extents
 
@@ -15,7 +17,7 @@ OBJECTS = OmegaConf.to_container(OmegaConf.load(conf_dir() / "objects" / "defaul
 
 
 def ranges(split: str, **changes):
-    data = OmegaConf.to_container(OmegaConf.load(conf_dir() / "scene_ranges" / f"{split}.yaml"))
+    data = OmegaConf.to_container(scene_ranges(split))
     data.update(changes)
     return load_ranges(data)
 
@@ -177,7 +179,7 @@ def test_certified_scenes_carry_a_reverifiable_certificate():
     from geomjax.certify import Certifier, reverify
     from geomjax.densify import Densifier, DensifyConfig
 
-    local = OmegaConf.to_container(OmegaConf.load(conf_dir() / "densify" / "local.yaml"))
+    local = asdict(DensifyConfig.local())
     expert = OmegaConf.to_container(OmegaConf.load(conf_dir() / "expert" / "default.yaml"))
     r = ranges("id")
     first = list(generate_scenes(r, OBJECTS, 2, seed=5, certify=Certifier.from_cfg(local, expert)))

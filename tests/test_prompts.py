@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from geomjax.compose import conf_dir
+from geomjax.compose import conf_dir, scene_ranges
 from geomjax.generator import generate_scenes, load_ranges
 from trainer.parsing import ParseReason, parse_waypoints
 from trainer.prompts import PromptBuilder, PromptError, failure_note, note_for
@@ -25,7 +25,7 @@ def scenes():
     objects = OmegaConf.to_container(OmegaConf.load(conf_dir() / "objects" / "default.yaml"))
     out = []
     for split in ("id", "ood"):
-        ranges = OmegaConf.to_container(OmegaConf.load(conf_dir() / "scene_ranges" / f"{split}.yaml"))
+        ranges = OmegaConf.to_container(scene_ranges(split))
         out += list(generate_scenes(load_ranges(ranges), objects, 8, seed=3))
     assert {s.object.name for s in out} >= {"I", "T", "L", "bar"}
     return out
