@@ -110,7 +110,10 @@ class ScoringConfig:
 
         plain = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
         verifier = VerifierConfig.from_cfg(plain.get("verifier"))
-        densify = dict(plain.get("densify") or {})
+        from dataclasses import asdict
+
+        # Without a densify group: the commands' default, the local connector.
+        densify = dict(plain.get("densify") or asdict(DensifyConfig.local()))
         densify["dtype"] = verifier.dtype
         return cls(verifier=verifier, reward=RewardConfig.from_cfg(plain.get("reward")),
                    densify=DensifyConfig.from_cfg(densify),
