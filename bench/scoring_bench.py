@@ -7,9 +7,11 @@ pipeline (trainer.scoring: parse + densify + verify) on such groups. The answers
 model-like samples: K waypoints per opening across each corridor with Gaussian noise
 (sigma 0.08 m, 0.15 rad), one in eight of them made unparseable. For every G the same
 answers are scored (a) as one group, ``score_texts(scene, texts)``, and (b) one at a time,
-G calls; which goes first alternates per scene so that load noise hits both alike. Each
-timed run starts from a cold scene (the densifier's per-scene lattice cache cleared), as
-a GRPO step meets a new prompt; in (b) the G calls share the lattice the first one built.
+G calls; which goes first alternates per scene so that load noise hits both alike. In the
+``cold`` rows each timed run starts from a cold scene (the densifier's per-scene lattice
+cache cleared), as a GRPO step meets a new prompt; in (b) the G calls share the lattice
+the first one built. In the ``warm`` rows the scene's lattice is already cached (a prompt
+seen again within the LRU's reach).
 Kernels are compiled by warm-up passes that are not timed. The time split (densify vs
 verify vs parse) is measured inside the grouped runs.
 """
@@ -113,7 +115,7 @@ def main() -> None:
     warm_s = time.perf_counter() - t0
     monitor = CpuMonitor()
     results = []
-    for g in groups:
+    for g, condition in [(g, c) for c in ("cold", "warm") for g in groups]:
         answers = {s.id: sample_answers(s, g, np.random.default_rng([args.seed, g, k]))
                    for k, s in enumerate(scenes)}
         grouped = single = 0.0
@@ -127,7 +129,8 @@ def main() -> None:
                         ("single", lambda s=scene, t=texts: [scorer.score_texts(s, [x])[0] for x in t])]
                 got = {}
                 for name, fn in (runs if k % 2 == 0 else runs[::-1]):
-                    scorer.plans.densifier.clear_cache()  # a cold scene, as a new prompt
+                    if condition == "cold":  # a new prompt; "warm": its lattice is cached
+                        scorer.plans.densifier.clear_cache()
                     timers.reset()
                     t1 = time.perf_counter()
                     got[name] = fn()
@@ -143,7 +146,7 @@ def main() -> None:
                 agree &= all(a.verdict == b.verdict for a, b in zip(alone, together, strict=True))
         other = monitor.stop(snap)
         n = g * len(scenes) * args.repeats
-        row = {"G": g, "answers": n, "grouped_answers_per_s": n / grouped,
+        row = {"G": g, "condition": condition, "answers": n, "grouped_answers_per_s": n / grouped,
                "single_answers_per_s": n / single, "speedup": single / grouped,
                "grouped_ms_per_group": 1000 * grouped / (len(scenes) * args.repeats),
                "share_densify": split["densify"] / split["total"],
@@ -151,7 +154,7 @@ def main() -> None:
                "share_parse_and_rest": 1 - (split["densify"] + split["verify"]) / split["total"],
                "same_verdicts": bool(agree), "other_cpu_load": other}
         results.append(row)
-        print(f"G={g:3d}  grouped {row['grouped_answers_per_s']:8.1f}/s  one-by-one "
+        print(f"{condition} G={g:3d}  grouped {row['grouped_answers_per_s']:8.1f}/s  one-by-one "
               f"{row['single_answers_per_s']:8.1f}/s  speedup {row['speedup']:.2f}x  "
               f"densify {100 * row['share_densify']:.0f}%  verify {100 * row['share_verify']:.0f}%  "
               f"(other load {other})", flush=True)
