@@ -1,0 +1,15 @@
+# Reduced-scale SFT that finishes in <= 10 minutes on a 2-core CPU (SmolLM2-135M, bf16 with AMX):
+# fewer demonstrations, more passes, a higher learning rate, a small note refresh.
+defaults:
+  - default
+  - _self_
+limit: 24                  # first 24 demonstrations
+epochs: 4                  # passes over them
+batch_size: 1              # one sequence per micro-batch (memory and padding)
+grad_accum: 2              # effective batch 2
+lr: 1.0e-3                 # high: few steps to learn the format
+warmup_ratio: 0.05         # short warm-up
+lora_dropout: 0.0          # no dropout at this scale
+gradient_checkpointing: true  # keeps peak memory near 2 GB at ~900 tokens
+notes_max_prompts: 8       # re-answer 8 training prompts per refresh (generation is the slow part on CPU)
+checkpoint_keep: 1         # one checkpoint on disk

@@ -1,0 +1,16 @@
+# `narrowpass sft data=data/demos/train.jsonl out=runs/sft`: LoRA SFT of the planner policy
+# on demonstrations (sft.failure_notes=true: failure-driven SFT, the paper's Level 1).
+# Several GPUs: `accelerate launch -m trainer.sft_cmd data=... out=...` (data parallel).
+defaults:
+  - verifier: default      # the verifier of the failure notes (same as eval and GRPO)
+  - reward: default        # reward weights recorded in the notes' statistics
+  - densify: default       # the densifier every answer goes through before verification
+  - prompt: default        # the prompt template (train with the prompt you evaluate with)
+  - model: smollm2         # the frozen base model (model=hf model.path=DIR for any HF folder)
+  - generation: default    # decoding of the failure-note refresh (greedy by default)
+  - sft: default           # the training recipe (sft=cpu: reduced scale, sft=gpu: the paper's scale)
+  - runtime: default       # JAX compilation cache (runtime.compile_cache=null: off)
+  - _self_
+data: ???                  # required: demos JSONL (narrowpass demos: train.jsonl, records {scene, waypoints})
+out: runs/sft              # DIR: DIR/adapter (peft, safetensors), DIR/checkpoints, DIR/notes, DIR/log.csv, DIR/tb
+resume: false              # true: continue from the newest checkpoint in DIR/checkpoints (same adapter as an uninterrupted run)

@@ -1,0 +1,572 @@
+"""LoRA SFT of the planner policy, plain or failure-driven (the paper's Level 1).
+
+A frozen base model (``model`` group, as in ``eval``) gets LoRA adapters (peft) on the
+attention and MLP projections; only they train, with a completion-only loss
+(:mod:`trainer.sft_data`). Training runs under Accelerate: one process on the CPU or one
+GPU, or ``accelerate launch`` for data parallel on several GPUs (each process takes its
+slice of every global batch).
+
+Failure-driven mode (``sft.failure_notes=true``): after each epoch the current model
+answers the training prompts (greedy, batched, :func:`trainer.models.generate_detailed`),
+the shared scorer (:mod:`trainer.scoring`) parses, densifies and verifies the answers,
+and each example's note for the next epoch becomes :meth:`ScoredAnswer.note`: the first
+failing waypoint and violation, the parse reason, or "feasible". Notes, answers and the
+per-epoch statistics (parse %, success %, violation mix) are written to ``out/notes/``.
+
+Determinism: everything is seeded (``sft.seed``); the data order of epoch e is a
+permutation drawn from ``(seed, e)``; checkpoints (:mod:`trainer.checkpoint`) hold the
+LoRA weights, optimizer, scheduler, all RNG states, the notes and the position, so
+``resume=true`` after a kill reproduces the uninterrupted run's adapter.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from geomjax.config import config_from_mapping
+from geomjax.errors import UserError
+from trainer import checkpoint as ckpt
+from trainer.sft_data import (
+    Example,
+    build_examples,
+    collate,
+    completion_loss_sum,
+    load_demos,
+)
+
+DEFAULT_TARGETS = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
+LOG_COLUMNS = ("epoch", "loss", "lr", "grad_norm", "tokens", "completion_tokens",
+               "tokens_per_s", "seconds")
+NOTE_KINDS = ("feasible", "unparsed", "out_of_workspace", "collision", "swept_collision",
+              "step_size", "no_plan")
+
+
+class SFTError(UserError):
+    """An SFT setting is unusable; the message names the setting."""
+
+
+@dataclass(frozen=True)
+class SFTConfig:
+    """The ``sft`` group (conf/sft/default.yaml documents every field)."""
+
+    lora_r: int = 16
+    lora_alpha: float = 32
+    lora_dropout: float = 0.05
+    target_modules: tuple[str, ...] = DEFAULT_TARGETS
+    lr: float = 2.0e-4
+    weight_decay: float = 0.0
+    betas: tuple[float, ...] = (0.9, 0.999)
+    schedule: str = "cosine"
+    warmup_steps: int = 0
+    warmup_ratio: float = 0.03
+    batch_size: int = 1
+    grad_accum: int = 4
+    epochs: int = 3
+    max_steps: int | None = None
+    max_length: int = 2048
+    on_truncate: str = "error"
+    limit: int | None = None
+    max_grad_norm: float = 1.0
+    gradient_checkpointing: bool = False
+    mixed_precision: str = "auto"
+    seed: int = 0
+    threads: int = 2
+    failure_notes: bool = False
+    notes_max_prompts: int | None = None
+    notes_batch_size: int = 8
+    notes_final: bool = False
+    checkpoint_every: int = 0
+    checkpoint_keep: int = 2
+    log_every: int = 1
+    progress: bool | str = "auto"
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.lora_r >= 1, "lora_r", "must be >= 1"),
+            (0 <= self.lora_dropout < 1, "lora_dropout", "must be in [0, 1)"),
+            (len(self.target_modules) > 0, "target_modules", "must name at least one module"),
+            (self.lr > 0, "lr", "must be > 0"),
+            (len(self.betas) == 2, "betas", "must be two numbers"),
+            (self.schedule in ("cosine", "linear", "constant"), "schedule", "cosine, linear or constant"),
+            (self.warmup_steps >= 0 and 0 <= self.warmup_ratio < 1, "warmup_ratio",
+             "warmup_steps >= 0 and warmup_ratio in [0, 1)"),
+            (self.batch_size >= 1, "batch_size", "must be >= 1"),
+            (self.grad_accum >= 1, "grad_accum", "must be >= 1"),
+            (self.epochs >= 1, "epochs", "must be >= 1"),
+            (self.max_steps is None or self.max_steps >= 1, "max_steps", "null or >= 1"),
+            (self.max_length >= 8, "max_length", "must be >= 8"),
+            (self.on_truncate in ("error", "drop"), "on_truncate", "error or drop"),
+            (self.limit is None or self.limit >= 1, "limit", "null or >= 1"),
+            (self.mixed_precision in ("auto", "no", "bf16", "fp16"), "mixed_precision",
+             "auto, no, bf16 or fp16"),
+            (self.threads >= 0, "threads", "must be >= 0"),
+            (self.notes_max_prompts is None or self.notes_max_prompts >= 1, "notes_max_prompts",
+             "null or >= 1"),
+            (self.notes_batch_size >= 1, "notes_batch_size", "must be >= 1"),
+            (self.checkpoint_every >= 0 and self.checkpoint_keep >= 1, "checkpoint_every",
+             "checkpoint_every >= 0 and checkpoint_keep >= 1"),
+            (self.log_every >= 1, "log_every", "must be >= 1"),
+            (self.progress in (True, False, "auto"), "progress", "true, false or auto"),
+        ]
+        for ok, key, what in checks:
+            if not ok:
+                raise SFTError(f"sft.{key}={getattr(self, key)!r}: {what}")
+
+    @classmethod
+    def from_cfg(cls, cfg: Mapping[str, Any] | None) -> SFTConfig:
+        if isinstance(cfg, cls):
+            return cfg
+        if cfg is not None and cfg.get("mixed_precision") is False:  # YAML 1.1 reads `no` as false
+            cfg = {**cfg, "mixed_precision": "no"}
+        return config_from_mapping(cls, cfg, "sft", SFTError)
+
+
+# ------------------------------------------------------------------------------------
+# pieces
+
+
+def cpu_has_amx() -> bool:
+    """True on a CPU with AMX (bf16 matmuls in hardware: bf16 autocast pays off)."""
+    try:
+        return "AMX" in str(torch.backends.cpu.get_cpu_capability()).upper()
+    except Exception:  # noqa: BLE001 - an old torch: assume not
+        return False
+
+
+def resolve_mixed_precision(name: str, device: torch.device) -> str:
+    """``auto`` -> bf16 on a GPU that supports it and on an AMX CPU, else ``no``."""
+    if name != "auto":
+        if name == "fp16" and device.type != "cuda":
+            raise SFTError("sft.mixed_precision=fp16: only on a GPU (use bf16 on the CPU)")
+        return name
+    if device.type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
+    return "bf16" if cpu_has_amx() else "no"
+
+
+def lora_target_names(model: Any, targets: Sequence[str]) -> list[str]:
+    """Full names of the Linear modules whose last name part is in ``targets``."""
+    names = [n for n, m in model.named_modules()
+             if isinstance(m, torch.nn.Linear) and n.split(".")[-1] in set(targets)]
+    missing = sorted(set(targets) - {n.split(".")[-1] for n in names})
+    if missing:
+        raise SFTError(f"sft.target_modules: no Linear module named {', '.join(missing)} in this "
+                       "model")
+    return names
+
+
+def add_lora(model: Any, sc: SFTConfig) -> Any:
+    """Wrap ``model`` (frozen) with fresh LoRA adapters, initialised from ``sft.seed``."""
+    from peft import LoraConfig, get_peft_model
+
+    lora_target_names(model, sc.target_modules)
+    config = LoraConfig(r=sc.lora_r, lora_alpha=sc.lora_alpha, lora_dropout=sc.lora_dropout,
+                        target_modules=list(sc.target_modules), bias="none", task_type="CAUSAL_LM")
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(sc.seed)
+        return get_peft_model(model, config)
+
+
+class LRSchedule:
+    """Linear warm-up then cosine / linear decay to 0 / constant, as a LambdaLR factor.
+
+    Warm-up step s (0-based) gets (s + 1) / (warmup + 1) so the first step already moves;
+    past the last step the factor stays at its final value.
+    """
+
+    def __init__(self, kind: str, warmup: int, total: int) -> None:
+        self.kind, self.warmup, self.total = kind, int(warmup), max(1, int(total))
+
+    def __call__(self, step: int) -> float:
+        if step < self.warmup:
+            return (step + 1) / (self.warmup + 1)
+        if self.kind == "constant":
+            return 1.0
+        progress = min(1.0, (step - self.warmup) / max(1, self.total - self.warmup))
+        if self.kind == "linear":
+            return max(0.0, 1.0 - progress)
+        return 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
+    """The data order of an epoch: a permutation drawn from (seed, epoch) alone."""
+    return np.random.default_rng([int(seed), int(epoch)]).permutation(n)
+
+
+def epoch_windows(n: int, sc: SFTConfig, epoch: int, world: int, rank: int) -> list[list[list[int]]]:
+    """This process's micro-batches of an epoch, grouped into optimizer steps.
+
+    Global batches of ``batch_size x world`` examples in the epoch's order; process
+    ``rank`` takes its slice of each (with several processes the order wraps around to
+    fill the last one, as DistributedSampler does).
+    """
+    order = epoch_order(n, sc.seed, epoch).tolist()
+    per_global = sc.batch_size * world
+    if world > 1 and len(order) % per_global:
+        order += order[:per_global - len(order) % per_global]
+    micro = [order[i + rank * sc.batch_size: i + (rank + 1) * sc.batch_size]
+             for i in range(0, len(order), per_global)]
+    micro = [m for m in micro if m]
+    return [micro[i:i + sc.grad_accum] for i in range(0, len(micro), sc.grad_accum)]
+
+
+def trainable_state(model: Any) -> dict[str, torch.Tensor]:
+    """The trainable (LoRA) parameters by name."""
+    return {n: p.detach().clone() for n, p in model.named_parameters() if p.requires_grad}
+
+
+def load_trainable(model: Any, weights: Mapping[str, torch.Tensor]) -> None:
+    params = dict(model.named_parameters())
+    names = {n for n, p in params.items() if p.requires_grad}
+    if set(weights) != names:
+        raise SFTError("resume: the checkpoint's LoRA parameters do not match this run's "
+                       "(different sft.lora_r / target_modules or model?)")
+    with torch.no_grad():
+        for name, value in weights.items():
+            params[name].copy_(value.to(params[name].device, params[name].dtype))
+
+
+# ------------------------------------------------------------------------------------
+# failure notes
+
+
+@dataclass
+class NoteRefresh:
+    """One refresh: the new notes, one record per re-answered prompt, and the statistics."""
+
+    notes: list[str | None]
+    records: list[dict] = field(default_factory=list)
+    stats: dict = field(default_factory=dict)
+
+
+def refresh_notes(loaded: Any, prompts: Any, scorer: Any, demos: Sequence[Any],
+                  notes: Sequence[str | None], indices: Sequence[int],
+                  gen_cfg: Mapping[str, Any] | None, *, batch_size: int = 8,
+                  autocast: Any = None, progress: bool = False) -> NoteRefresh:
+    """The current model answers prompts ``indices`` (each with its current note); the
+    shared scorer turns every answer into the note it trains with next."""
+    from contextlib import nullcontext
+
+    from trainer.models import GenerationConfig, generate_detailed
+
+    start = time.perf_counter()
+    gen = replace(GenerationConfig.from_cfg(gen_cfg), batch_size=batch_size)
+    msgs = [prompts.messages(demos[i].scene, notes[i]) for i in indices]
+    rows = [prompts.expected_rows(demos[i].scene) for i in indices]
+    model = loaded.model
+    was_training = model.training
+    model.eval()
+    try:
+        with autocast if autocast is not None else nullcontext():
+            outs = generate_detailed(loaded, msgs, gen, 1, expected_rows=rows, progress=progress)
+    finally:
+        model.train(was_training)
+    gen_s = time.perf_counter() - start
+    scored = scorer.score_text_groups([(demos[i].scene, [o[0].text]) for i, o in zip(indices, outs, strict=True)])
+    new = list(notes)
+    records, kinds, reasons = [], Counter(), Counter()
+    for i, out, (ans,) in zip(indices, outs, scored, strict=True):
+        note = ans.note(prompts)
+        new[i] = note
+        kind = "feasible" if ans.feasible else (ans.violation or "unparsed")
+        kinds[kind] += 1
+        if not ans.parse_ok and ans.parse_reason:
+            reasons[ans.parse_reason] += 1
+        records.append({"index": int(i), "scene_id": demos[i].id, "note": note,
+                        "answer": out[0].text, "tokens": out[0].n_tokens,
+                        "parse_ok": ans.parse_ok, "parse_reason": ans.parse_reason,
+                        "violation": ans.violation, "feasible": ans.feasible,
+                        "reward": ans.reward,
+                        "first_fail_waypoint": (ans.verdict or {}).get("first_fail_waypoint")})
+    n = len(indices)
+    seconds = time.perf_counter() - start
+    stats = {"n": n,
+             "parse_pct": 100.0 * sum(r["parse_ok"] for r in records) / max(1, n),
+             "success_pct": 100.0 * sum(r["feasible"] for r in records) / max(1, n),
+             "reward_mean": float(np.mean([r["reward"] for r in records])) if records else 0.0,
+             "mix": {k: kinds.get(k, 0) for k in NOTE_KINDS},
+             "parse_reasons": dict(reasons),
+             "seconds": round(seconds, 2), "generate_seconds": round(gen_s, 2),
+             "seconds_per_100": round(100.0 * seconds / max(1, n), 2)}
+    return NoteRefresh(notes=new, records=records, stats=stats)
+
+
+def refresh_indices(n: int, cap: int | None, seed: int, epoch: int) -> list[int]:
+    """Prompts re-answered after ``epoch``: all, or a seeded subset of ``cap`` (sorted)."""
+    if cap is None or cap >= n:
+        return list(range(n))
+    pick = np.random.default_rng([int(seed), int(epoch), 7]).choice(n, size=cap, replace=False)
+    return sorted(int(i) for i in pick)
+
+
+# ------------------------------------------------------------------------------------
+# the training run
+
+
+@dataclass
+class SFTResult:
+    out: Path
+    adapter: Path | None
+    step: int
+    finished: bool
+    summary: dict
+
+
+def _plain(cfg: Any) -> dict:
+    from omegaconf import DictConfig, OmegaConf
+
+    return OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+
+
+def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None = None,
+          loaded: Any = None) -> SFTResult:
+    """Run SFT as the composed ``sft_cmd`` config says (data, out, resume, sft, model ...).
+
+    ``stop_after`` stops (checkpointing) after that many optimizer steps in this call:
+    the tests' simulated kill. ``scorer`` overrides the one built from the config;
+    ``loaded`` a preloaded base model (a LoadedModel without adapter).
+    """
+    from accelerate import Accelerator
+    from tqdm import tqdm
+
+    from trainer.models import LoadedModel, ModelConfig, load_model, resolve_device
+    from trainer.prompts import PromptBuilder
+    from trainer.train_log import TrainLog
+
+    cfg = _plain(cfg)
+    sc = SFTConfig.from_cfg(cfg.get("sft"))
+    if sc.threads:
+        torch.set_num_threads(sc.threads)
+    if not cfg.get("data"):
+        raise SFTError("data=FILE.jsonl: required (the demos' train.jsonl)")
+    out = Path(str(cfg.get("out") or "runs/sft"))
+    model_cfg = ModelConfig.from_cfg(cfg.get("model"))
+    if model_cfg.adapter:
+        raise SFTError("model.adapter: SFT trains fresh adapters on the base model; leave it null")
+
+    device_name = model_cfg.device
+    accelerator = Accelerator(
+        cpu=(device_name == "cpu" or (device_name == "auto" and not torch.cuda.is_available())),
+        mixed_precision=resolve_mixed_precision(sc.mixed_precision, resolve_device(device_name)),
+        gradient_accumulation_steps=1)  # accumulation is done here, token-weighted
+    device = accelerator.device
+    world, rank = accelerator.num_processes, accelerator.process_index
+    ckpt.seed_everything(sc.seed)
+
+    if loaded is None:
+        loaded = load_model(replace(model_cfg, device=str(device)))
+    tokenizer = loaded.tokenizer
+    base = loaded.model
+    base.requires_grad_(False)
+    if sc.gradient_checkpointing:
+        base.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+        base.config.use_cache = False
+    model = add_lora(base, sc)
+    model.train()
+    prompts = PromptBuilder(cfg.get("prompt"))
+    demos = load_demos(cfg["data"], prompts, sc.limit)
+    notes: list[str | None] = [None] * len(demos)
+    if sc.failure_notes and scorer is None:
+        from trainer.scoring import scorer_from_cfg
+
+        scorer = scorer_from_cfg(cfg)
+
+    params = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(params, lr=sc.lr, betas=tuple(sc.betas), weight_decay=sc.weight_decay)
+    examples, dropped = build_examples(tokenizer, prompts, demos, notes, sc.max_length, sc.on_truncate)
+    if not examples:
+        raise SFTError(f"every example is longer than sft.max_length={sc.max_length}")
+    steps_per_epoch = len(epoch_windows(len(examples), sc, 0, world, rank))
+    total = steps_per_epoch * sc.epochs
+    if sc.max_steps is not None:
+        total = min(total, sc.max_steps)
+    warmup = round(sc.warmup_ratio * total) if sc.warmup_ratio > 0 else sc.warmup_steps
+    schedule = LRSchedule(sc.schedule, warmup, total)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, schedule)
+    model, optimizer = accelerator.prepare(model, optimizer)
+
+    ckpt_root = out / "checkpoints"
+    step, epoch, window = 0, 0, 0
+    history: list[dict] = []
+    dropped_by_epoch: dict[str, list[int]] = {"0": dropped}
+    if cfg.get("resume"):
+        last = ckpt.latest(ckpt_root)
+        if last is not None:
+            weights, state = ckpt.load(last, optimizer=optimizer, scheduler=scheduler)
+            load_trainable(accelerator.unwrap_model(model), weights)
+            step, epoch, window = int(state["step"]), int(state["epoch"]), int(state["window"])
+            notes = list(state["notes"])
+            history = list(state.get("notes_history", []))
+            dropped_by_epoch = dict(state.get("dropped", dropped_by_epoch))
+            examples, dropped = build_examples(tokenizer, prompts, demos, notes, sc.max_length,
+                                               sc.on_truncate)
+            accelerator.print(f"resumed from {last} (step {step}, epoch {epoch}, window {window})")
+    main = accelerator.is_main_process
+    log = TrainLog(out, LOG_COLUMNS, resume_step=step) if main else None
+    if main:
+        (out / "config.json").write_text(json.dumps(cfg, indent=1, default=str) + "\n")
+    show = sc.progress if sc.progress != "auto" else sys.stderr.isatty()
+    bar = tqdm(total=total, initial=step, desc="sft", unit="step", disable=not (show and main))
+    pad = tokenizer.pad_token_id
+    unwrapped = accelerator.unwrap_model(model)
+    gen_loaded = LoadedModel(model=unwrapped, tokenizer=tokenizer, device=device,
+                             dtype=loaded.dtype, source=loaded.source, path=loaded.path)
+
+    def state_dict(next_epoch: int, next_window: int) -> dict:
+        return {"epoch": next_epoch, "window": next_window, "notes": notes,
+                "notes_history": history, "dropped": dropped_by_epoch, "total_steps": total,
+                "sft": asdict(sc)}
+
+    def save_ckpt(next_epoch: int, next_window: int) -> None:
+        if main:
+            ckpt.save(ckpt_root, step, weights=trainable_state(unwrapped), optimizer=optimizer,
+                      scheduler=scheduler, state=state_dict(next_epoch, next_window),
+                      keep=sc.checkpoint_keep)
+        accelerator.wait_for_everyone()
+
+    steps_this_call = 0
+    finished = True
+    while epoch < sc.epochs and (sc.max_steps is None or step < sc.max_steps):
+        windows = epoch_windows(len(examples), sc, epoch, world, rank)
+        while window < len(windows):
+            if sc.max_steps is not None and step >= sc.max_steps:
+                break
+            t0 = time.perf_counter()
+            batches = [[examples[i] for i in micro] for micro in windows[window]]
+            n_labels = sum(sum(len(e.completion_ids) for e in b) for b in batches)
+            loss_sum = 0.0
+            for k, batch in enumerate(batches):
+                inputs = {key: v.to(device) for key, v in collate(batch, pad).items()}
+                sync = k == len(batches) - 1
+                ctx = accelerator.no_sync(model) if (world > 1 and not sync) else _null()
+                with ctx:
+                    with accelerator.autocast():
+                        logits = model(input_ids=inputs["input_ids"],
+                                       attention_mask=inputs["attention_mask"]).logits
+                    nll, _ = completion_loss_sum(logits, inputs["labels"])
+                    accelerator.backward(nll / max(1, n_labels))
+                loss_sum += float(nll.detach())
+            lr = optimizer.param_groups[0]["lr"]
+            grad_norm = float(accelerator.clip_grad_norm_(params, sc.max_grad_norm)) \
+                if sc.max_grad_norm > 0 else float(torch.norm(torch.stack(
+                    [p.grad.detach().norm() for p in params if p.grad is not None])))
+            optimizer.step()
+            scheduler.step()
+            optimizer.zero_grad(set_to_none=True)
+            step += 1
+            steps_this_call += 1
+            window += 1
+            seconds = time.perf_counter() - t0
+            tokens = sum(len(e) for b in batches for e in b)
+            if main and (step % sc.log_every == 0 or window == len(windows)):
+                log.log(step, {"epoch": epoch, "loss": loss_sum / max(1, n_labels), "lr": lr,
+                               "grad_norm": grad_norm, "tokens": tokens * world,
+                               "completion_tokens": n_labels * world,
+                               "tokens_per_s": tokens * world / seconds, "seconds": seconds})
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss_sum / max(1, n_labels):.3f}", epoch=epoch)
+            end_of_epoch = window == len(windows)
+            stopping = stop_after is not None and steps_this_call >= stop_after
+            if not end_of_epoch and (stopping or (sc.checkpoint_every and step % sc.checkpoint_every == 0)
+                                     or (sc.max_steps is not None and step >= sc.max_steps)):
+                save_ckpt(epoch, window)
+            if stopping and not end_of_epoch:
+                finished = False
+                break
+        if not finished:
+            break
+        if window < len(windows):  # max_steps reached mid-epoch
+            break
+        # end of epoch: refresh the notes (failure-driven), then checkpoint
+        if sc.failure_notes and (epoch < sc.epochs - 1 or sc.notes_final) \
+                and (sc.max_steps is None or step < sc.max_steps or sc.notes_final):
+            idx = refresh_indices(len(demos), sc.notes_max_prompts, sc.seed, epoch)
+            mine = idx[rank::world]
+            refresh = refresh_notes(gen_loaded, prompts, scorer, demos, notes, mine, cfg.get("generation"),
+                                    batch_size=sc.notes_batch_size, autocast=accelerator.autocast())
+            records = _gather(accelerator, refresh.records)
+            for r in records:
+                notes[r["index"]] = r["note"]
+            stats = _stats_of(records, refresh.stats, world)
+            stats.update({"epoch": epoch, "step": step})
+            history.append(stats)
+            if main:
+                ndir = out / "notes"
+                ndir.mkdir(parents=True, exist_ok=True)
+                with (ndir / f"epoch-{epoch:03d}.jsonl").open("w") as handle:
+                    for r in sorted(records, key=lambda r: r["index"]):
+                        handle.write(json.dumps(r) + "\n")
+                (ndir / "stats.json").write_text(json.dumps(history, indent=1) + "\n")
+                log.scalars(step, {"parse_pct": stats["parse_pct"], "success_pct": stats["success_pct"],
+                                   "seconds_per_100": stats["seconds_per_100"]}, "notes/")
+                accelerator.print(f"notes after epoch {epoch}: parse {stats['parse_pct']:.0f}%, "
+                                  f"success {stats['success_pct']:.0f}%, mix {stats['mix']} "
+                                  f"({stats['seconds']:.0f} s)")
+            examples, dropped = build_examples(tokenizer, prompts, demos, notes, sc.max_length,
+                                               sc.on_truncate)
+            dropped_by_epoch[str(epoch + 1)] = dropped
+        epoch += 1
+        window = 0
+        stopping = stop_after is not None and steps_this_call >= stop_after
+        save_ckpt(epoch, 0)
+        if stopping and epoch < sc.epochs:
+            finished = False
+            break
+    bar.close()
+    adapter = None
+    if finished:
+        adapter = out / "adapter"
+        if main:
+            unwrapped.save_pretrained(str(adapter), safe_serialization=True)
+    accelerator.wait_for_everyone()
+    summary = {"step": step, "epochs": epoch, "finished": finished, "examples": len(demos),
+               "dropped": dropped_by_epoch, "notes": history,
+               "mixed_precision": accelerator.mixed_precision, "processes": world,
+               "trainable_params": sum(p.numel() for p in params)}
+    if main:
+        log.close()
+        (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    return SFTResult(out=out, adapter=adapter, step=step, finished=finished, summary=summary)
+
+
+class _null:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def _gather(accelerator: Any, records: list[dict]) -> list[dict]:
+    if accelerator.num_processes == 1:
+        return records
+    from accelerate.utils import gather_object
+
+    return list(gather_object(records))
+
+
+def _stats_of(records: list[dict], local: dict, world: int) -> dict:
+    if world == 1:
+        return dict(local)
+    n = len(records)
+    kinds = Counter("feasible" if r["feasible"] else (r["violation"] or "unparsed") for r in records)
+    return {**local, "n": n,
+            "parse_pct": 100.0 * sum(r["parse_ok"] for r in records) / max(1, n),
+            "success_pct": 100.0 * sum(r["feasible"] for r in records) / max(1, n),
+            "reward_mean": float(np.mean([r["reward"] for r in records])) if records else 0.0,
+            "mix": {k: kinds.get(k, 0) for k in NOTE_KINDS}}
+
+
+__all__ = ["SFTConfig", "SFTError", "SFTResult", "LRSchedule", "add_lora", "epoch_windows",
+           "lora_target_names", "refresh_notes", "refresh_indices", "train", "Example"]
