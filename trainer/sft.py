@@ -139,9 +139,10 @@ class SFTConfig:
 def cpu_has_amx() -> bool:
     """True on a CPU with AMX (bf16 matmuls in hardware: bf16 autocast pays off)."""
     try:
+        with open("/proc/cpuinfo") as handle:
+            return "amx_bf16" in handle.read()
+    except OSError:  # not Linux: torch's own view (AMX shows only in newer builds)
         return "AMX" in str(torch.backends.cpu.get_cpu_capability()).upper()
-    except Exception:  # noqa: BLE001 - an old torch: assume not
-        return False
 
 
 def resolve_mixed_precision(name: str, device: torch.device) -> str:
@@ -370,7 +371,8 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
     base = loaded.model
     base.requires_grad_(False)
     if sc.gradient_checkpointing:
-        base.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+        enable = getattr(base, "activation_checkpointing_enable", None) or base.gradient_checkpointing_enable
+        enable(gradient_checkpointing_kwargs={"use_reentrant": False})
         base.config.use_cache = False
     model = add_lora(base, sc)
     model.train()

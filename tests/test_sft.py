@@ -1,0 +1,251 @@
+"""LoRA SFT on the tiny model: loss mask, hand-computed loss, frozen base, learning, notes,
+resume, and the adapter in ``eval``.
+
+Self-contained: a hand-built two-opening scene, a hand-written demonstration, a short
+prompt template (the real SmolLM2 chat template and tokenizer), the tiny random Llama.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from geomjax.compose import compose, conf_dir
+from trainer.models import chat_text, end_of_turn, generate, load_model
+from trainer.prompts import PromptBuilder
+from trainer.sft import SFTConfig, add_lora, epoch_windows, refresh_notes, train
+from trainer.sft_data import IGNORE, build_examples, collate, completion_loss_sum, load_demos
+
+torch.set_num_threads(1)
+
+TEMPLATE = "Plan {{ rows }} rows for the {{ object_name }}.\n{% if note %}\n{{ note }}\n{% endif %}\n"
+
+
+def _scene(i: int = 0) -> dict:
+    """Two walls with an opening each; a square object; K = 1 waypoint per opening."""
+    return {
+        "id": f"t-{i}", "split": "id",
+        "workspace": {"x": [0.0, 10.0], "y": [0.0, 4.0]},
+        "obstacles": [{"x": [3.0, 3.4], "y": [0.0, 1.5]}, {"x": [3.0, 3.4], "y": [2.5, 4.0]},
+                      {"x": [6.0, 6.4], "y": [0.0, 1.5]}, {"x": [6.0, 6.4], "y": [2.5, 4.0]}],
+        "openings": [{"x": [3.0, 3.4], "y": [1.5, 2.5]}, {"x": [6.0, 6.4], "y": [1.5, 2.5]}],
+        "object": {"name": "O", "vertices": [[-0.2, -0.2], [0.2, -0.2], [0.2, 0.2], [-0.2, 0.2]]},
+        "start": [1.0, 2.0, 0.0], "goal": [9.0, 2.0, 0.0],
+        "waypoints_per_opening": 1,
+        "limits": {"max_step_lin": 0.2, "max_step_ang": 0.2},
+    }
+
+
+DEMO = [[3.2, 2.0, 0.0], [6.2, 2.0, 0.0]]
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory) -> dict:
+    root = tmp_path_factory.mktemp("sft")
+    (root / "t.jinja").write_text(TEMPLATE)
+    data = root / "train.jsonl"
+    with data.open("w") as handle:
+        for i in range(4):
+            wps = [[x + 0.01 * i, y, p] for x, y, p in DEMO]
+            handle.write(json.dumps({"scene": _scene(i), "waypoints": wps}) + "\n")
+    return {"root": root, "template": str(root / "t.jinja"), "data": str(data)}
+
+
+def _cfg(files, out, *extra) -> dict:
+    overrides = [f"data={files['data']}", f"out={out}", "model=tiny",
+                 f"prompt.template={files['template']}", "prompt.system=null",
+                 "sft.threads=1", "sft.lora_r=4", "sft.lora_alpha=8", "sft.grad_accum=2",
+                 "sft.batch_size=1", "sft.epochs=2", "sft.lr=0.01", "sft.progress=false",
+                 "sft.mixed_precision=no", "generation.max_new_tokens=24", *extra]
+    return OmegaConf.to_container(compose("sft_cmd", overrides), resolve=True)
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    return load_model(OmegaConf.to_container(OmegaConf.load(conf_dir() / "model" / "tiny.yaml")))
+
+
+def test_yaml_defaults_equal_the_dataclass():
+    from dataclasses import asdict
+
+    yaml = OmegaConf.to_container(OmegaConf.load(conf_dir() / "sft" / "default.yaml"))
+    assert set(yaml) == set(asdict(SFTConfig()))
+    typed = SFTConfig.from_cfg(yaml)
+    assert typed == SFTConfig()
+    for preset in ("cpu", "gpu"):
+        cfg = OmegaConf.to_container(compose("sft_cmd", ["data=x", f"sft={preset}"]), resolve=True)
+        SFTConfig.from_cfg(cfg["sft"])
+
+
+def test_mask_covers_exactly_the_completion_tokens(files, tiny):
+    """Token by token with the real SmolLM2 chat template: prompt ids are exactly what
+    generation sees, labels are the completion from the header to the end of turn."""
+    tok = tiny.tokenizer
+    prompts = PromptBuilder({"template": files["template"], "system": "You plan."})
+    demos = load_demos(files["data"], prompts)
+    examples, dropped = build_examples(tok, prompts, demos, [None] * 4, 512)
+    assert not dropped
+    ex = examples[0]
+    msgs = prompts.messages(demos[0].scene)
+    gen_ids = tok(chat_text(tok, msgs), add_special_tokens=False).input_ids
+    assert ex.prompt_ids == gen_ids
+    assert tok.decode(ex.prompt_ids).endswith("<|im_start|>assistant\n")
+    labelled = [t for t, lab in zip(ex.input_ids, ex.labels, strict=True) if lab != IGNORE]
+    assert labelled == ex.completion_ids
+    assert all(lab == IGNORE for lab in ex.labels[:len(ex.prompt_ids)])
+    text = tok.decode(labelled)
+    assert text.startswith("x,y,phi\n") and text.endswith("<|im_end|>")
+    assert text == demos[0].answer + end_of_turn(tok).rstrip("\n")
+    # padding is unlabelled and unattended
+    batch = collate([examples[0], examples[1]], tok.pad_token_id)
+    short = min(len(examples[0]), len(examples[1]))
+    row = 0 if len(examples[0]) == short else 1
+    assert (batch["labels"][row, short:] == IGNORE).all()
+    assert (batch["attention_mask"][row, short:] == 0).all()
+
+
+def test_truncation_fails_loudly_or_drops(files, tiny):
+    prompts = PromptBuilder({"template": files["template"]})
+    demos = load_demos(files["data"], prompts)
+    with pytest.raises(Exception, match="truncated into the completion"):
+        build_examples(tiny.tokenizer, prompts, demos, [None] * 4, 40)
+    kept, dropped = build_examples(tiny.tokenizer, prompts, demos, [None] * 4, 40, "drop")
+    assert kept == [] and dropped == [0, 1, 2, 3]
+
+
+def test_loss_equals_a_hand_computation(files, tiny):
+    tok = tiny.tokenizer
+    prompts = PromptBuilder({"template": files["template"]})
+    demos = load_demos(files["data"], prompts)
+    examples, _ = build_examples(tok, prompts, demos, [None] * 4, 512)
+    batch = collate(examples[:2], tok.pad_token_id)
+    with torch.no_grad():
+        logits = tiny.model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"]).logits
+    total, count = completion_loss_sum(logits, batch["labels"])
+    hand, n = 0.0, 0
+    for b, ex in enumerate(examples[:2]):
+        logp = torch.log_softmax(logits[b].double(), dim=-1)
+        for t in range(len(ex.prompt_ids), len(ex)):
+            hand -= float(logp[t - 1, ex.input_ids[t]])
+            n += 1
+    assert count == n == sum(len(e.completion_ids) for e in examples[:2])
+    assert float(total) == pytest.approx(hand, rel=1e-5)
+
+
+def test_windows_cover_each_example_once_per_epoch():
+    sc = SFTConfig(batch_size=2, grad_accum=2, seed=3)
+    for epoch in range(2):
+        flat = [i for w in epoch_windows(7, sc, epoch, 1, 0) for m in w for i in m]
+        assert sorted(flat) == list(range(7))
+    assert epoch_windows(7, sc, 0, 1, 0) != epoch_windows(7, sc, 1, 1, 0)
+    two = [sorted(i for w in epoch_windows(7, sc, 0, 2, r) for m in w for i in m) for r in (0, 1)]
+    assert set(two[0]) | set(two[1]) == set(range(7))
+
+
+def test_only_lora_changes_and_loss_goes_down(files, tmp_path):
+    cfg = _cfg(files, tmp_path / "run", "sft.epochs=6", "sft.lr=0.02")
+    base = load_model(cfg["model"])
+    before = {k: v.clone() for k, v in base.model.state_dict().items()}
+    result = train(cfg, loaded=base)
+    assert result.finished and (result.adapter / "adapter_model.safetensors").is_file()
+    # get_peft_model injects LoRA layers into base.model in place
+    names = set()
+    for name, value in base.model.state_dict().items():
+        if "lora_" in name:
+            continue
+        key = name.replace("base_layer.", "")
+        names.add(key)
+        assert torch.equal(value, before[key]), name
+    assert names == set(before)
+    assert any("lora_B" in n for n in base.model.state_dict())
+    rows = (tmp_path / "run" / "log.csv").read_text().splitlines()[1:]
+    losses = [float(r.split(",")[2]) for r in rows]
+    assert len(losses) == 12
+    assert sum(losses[-2:]) < 0.7 * sum(losses[:2])
+    assert (tmp_path / "run" / "tb").is_dir() and any((tmp_path / "run" / "tb").iterdir())
+    header = (tmp_path / "run" / "log.csv").read_text().splitlines()[0]
+    for col in ("loss", "lr", "grad_norm", "tokens_per_s"):
+        assert col in header
+
+
+def test_resume_matches_the_uninterrupted_run(files, tmp_path):
+    from safetensors.torch import load_file
+
+    extra = ("sft.epochs=2", "sft.lora_dropout=0.1", "sft.failure_notes=true")
+    full = train(_cfg(files, tmp_path / "full", *extra))
+    cut = _cfg(files, tmp_path / "cut", *extra)
+    first = train(cut, stop_after=1)  # "killed" after one optimizer step, mid-epoch
+    assert not first.finished and first.adapter is None
+    second = train({**cut, "resume": True}, stop_after=2)  # through the epoch end and its notes
+    assert not second.finished
+    third = train({**cut, "resume": True})
+    assert third.finished and third.step == full.step == 4
+    a = load_file(str(full.adapter / "adapter_model.safetensors"))
+    b = load_file(str(third.adapter / "adapter_model.safetensors"))
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    notes_a = json.loads((tmp_path / "full" / "notes" / "stats.json").read_text())
+    notes_b = json.loads((tmp_path / "cut" / "notes" / "stats.json").read_text())
+    assert [n["mix"] for n in notes_a] == [n["mix"] for n in notes_b]
+    rows = (tmp_path / "cut" / "log.csv").read_text().splitlines()[1:]
+    assert [int(r.split(",")[0]) for r in rows] == [1, 2, 3, 4]
+
+
+def test_notes_from_planted_answers(files, tiny, monkeypatch):
+    """A planted failing answer yields its waypoint index and type; an unparseable one its reason."""
+    from trainer import models
+    from trainer.models import Completion
+    from trainer.scoring import Scorer
+
+    prompts = PromptBuilder({"template": files["template"]})
+    demos = load_demos(files["data"], prompts)
+    planted = [
+        "x,y,phi\n3.2,2.0,0\n6.2,2.0,0\n",      # the demonstration: feasible
+        "x,y,phi\n3.2,0.5,0\n6.2,2.0,0\n",      # row 1 inside the first wall's lower block
+        "x,y,phi\n3.2,2.0,0\n",                 # one row of two
+        "x,y,phi\n3.2,2.0,0\n6.2,2.0,0\n20,2,0\n",  # three rows
+    ]
+
+    def fake(loaded, msgs, gen, n, expected_rows=None, progress=False):
+        return [[Completion(text=planted[i], n_tokens=5, finished=True)] for i in range(len(msgs))]
+
+    monkeypatch.setattr(models, "generate_detailed", fake)
+    scorer = Scorer(prompts=prompts)
+    out = refresh_notes(tiny, prompts, scorer, demos, [None] * 4, [0, 1, 2, 3], {})
+    assert out.notes[0] == prompts.failure_note({"feasible": True})
+    assert "waypoint 1" in out.notes[1] and "collision" in out.notes[1]
+    assert out.records[1]["first_fail_waypoint"] == 1
+    assert "wrong_row_count" in out.notes[2] and "wrong_row_count" in out.notes[3]
+    assert out.stats["parse_pct"] == 50.0 and out.stats["success_pct"] == 25.0
+    assert out.stats["mix"]["unparsed"] == 2 and out.stats["mix"]["feasible"] == 1
+    # the note lands in the next prompt
+    assert out.notes[1] in prompts.render(demos[1].scene, out.notes[1])
+
+
+def test_adapter_loads_in_eval_and_changes_answers(files, tmp_path):
+    from trainer.eval_cmd import cmd_eval
+
+    result = train(_cfg(files, tmp_path / "run", "sft.epochs=3", "sft.lr=0.05"))
+    tiny_cfg = OmegaConf.to_container(OmegaConf.load(conf_dir() / "model" / "tiny.yaml"))
+    prompts = PromptBuilder({"template": files["template"]})
+    msgs = [prompts.messages(_scene_obj(files))]
+    gen = {"max_new_tokens": 12}
+    base = generate(load_model(tiny_cfg), msgs, gen)
+    tuned = generate(load_model({**tiny_cfg, "adapter": str(result.adapter)}), msgs, gen)
+    assert base != tuned
+    cmd_eval(["policy=llm", "model=tiny", f"model.adapter={result.adapter}",
+              f"prompt.template={files['template']}", "prompt.system=null",
+              f"scenes={files['data']}", f"out={tmp_path / 'eval'}", "generation.max_new_tokens=24"])
+    lines = (tmp_path / "eval" / "llm+adapter" / "scenes.jsonl").read_text().splitlines()
+    assert len(lines) == 4
+
+
+def _scene_obj(files):
+    from geomjax.scene import parse_scene
+
+    return parse_scene(_scene(0))
