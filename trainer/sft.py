@@ -371,8 +371,10 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
     base = loaded.model
     base.requires_grad_(False)
     if sc.gradient_checkpointing:
-        enable = getattr(base, "activation_checkpointing_enable", None) or base.gradient_checkpointing_enable
-        enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+        if hasattr(base, "activation_checkpointing_enable"):  # transformers >= 5.x
+            base.activation_checkpointing_enable(activation_checkpointing_kwargs={"use_reentrant": False})
+        else:
+            base.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
         base.config.use_cache = False
     model = add_lora(base, sc)
     model.train()

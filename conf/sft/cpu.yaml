@@ -1,9 +1,10 @@
 # Reduced-scale SFT that finishes in <= 10 minutes on a 2-core CPU (SmolLM2-135M, bf16 with AMX):
 # fewer demonstrations, more passes, a higher learning rate, a small note refresh.
+# Measured: see bench/results/sft.json (the learning target is not reached at this scale).
 defaults:
   - default
   - _self_
-limit: 24                  # first 24 demonstrations
+limit: 12                  # first 12 demonstrations (~11 s per 800-token sequence, bf16, 1 busy core)
 epochs: 4                  # passes over them
 batch_size: 1              # one sequence per micro-batch (memory and padding)
 grad_accum: 2              # effective batch 2
@@ -11,5 +12,6 @@ lr: 1.0e-3                 # high: few steps to learn the format
 warmup_ratio: 0.05         # short warm-up
 lora_dropout: 0.0          # no dropout at this scale
 gradient_checkpointing: true  # keeps peak memory near 2 GB at ~900 tokens
-notes_max_prompts: 8       # re-answer 8 training prompts per refresh (generation is the slow part on CPU)
+notes_max_prompts: 4       # re-answer 4 training prompts per refresh (generation is the slow part on CPU)
 checkpoint_keep: 1         # one checkpoint on disk
+threads: 1                 # measured on the shared 2-core box: 1 thread 11 s/step, 2 threads 76 s/step (oversubscribed)
