@@ -8,7 +8,6 @@ prompt template (the real SmolLM2 chat template and tokenizer), the tiny random 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 import torch
@@ -17,7 +16,7 @@ from omegaconf import OmegaConf
 from geomjax.compose import compose, conf_dir
 from trainer.models import chat_text, end_of_turn, generate, load_model
 from trainer.prompts import PromptBuilder
-from trainer.sft import SFTConfig, add_lora, epoch_windows, refresh_notes, train
+from trainer.sft import SFTConfig, epoch_windows, refresh_notes, train
 from trainer.sft_data import IGNORE, build_examples, collate, completion_loss_sum, load_demos
 
 torch.set_num_threads(1)
@@ -249,3 +248,19 @@ def _scene_obj(files):
     from geomjax.scene import parse_scene
 
     return parse_scene(_scene(0))
+
+
+def test_bf16_and_checkpointing_smoke_and_max_steps(files, tmp_path):
+    result = train(_cfg(files, tmp_path / "run", "sft.mixed_precision=bf16",
+                        "sft.gradient_checkpointing=true", "sft.max_steps=3"))
+    assert result.finished and result.step == 3
+    assert result.summary["mixed_precision"] == "bf16"
+    assert (result.adapter / "adapter_model.safetensors").is_file()
+
+
+def test_cli_needs_data_and_rejects_bad_settings(files, tmp_path):
+    from geomjax.cli import main
+
+    assert main(["sft", f"out={tmp_path}"]) == 2
+    assert main(["sft", f"data={files['data']}", f"out={tmp_path}", "sft.schedule=wavy"]) == 2
+    assert main(["sft", f"data={files['data']}", f"out={tmp_path}", "sft.failure_notes=yes"]) == 2
