@@ -149,6 +149,29 @@ def refresh(data: str, n: int, threads: int) -> dict:
     return {**out.stats, "scorer_warmup_s": round(warm, 1), "autocast": "bf16"}
 
 
+def learning(eval_dir: str, runs: list[str]) -> dict:
+    """Collect an already-run learning experiment: eval metrics per label, notes per run."""
+    root = Path(eval_dir)
+    out: dict = {"eval_dir": str(root), "policies": {}, "runs": {}}
+    for metrics in sorted(root.glob("*/metrics.json")):
+        m = json.loads(metrics.read_text())["by_split"]["all"]
+        out["policies"][metrics.parent.name] = m
+    for run in runs:
+        run_dir = Path(run)
+        entry = json.loads((run_dir / "summary.json").read_text())
+        cfg = json.loads((run_dir / "config.json").read_text())
+        entry["sft"] = cfg["sft"]
+        rows = (run_dir / "log.csv").read_text().splitlines()
+        head = rows[0].split(",")
+        recs = [dict(zip(head, r.split(","), strict=True)) for r in rows[1:]]
+        entry["loss_first_last"] = [float(recs[0]["loss"]), float(recs[-1]["loss"])]
+        entry["train_seconds"] = round(sum(float(r["seconds"]) for r in recs), 1)
+        out["runs"][run_dir.name] = entry
+    if (root / "table.md").is_file():
+        out["table"] = (root / "table.md").read_text()
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default="data/demos/train.jsonl")
@@ -156,6 +179,9 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--refresh", type=int, default=8)
     parser.add_argument("--skip", default="", help="comma list: ours,trl,refresh")
+    parser.add_argument("--learning-eval", default=None,
+                        help="record an eval DIR (narrowpass eval out=DIR) of SFT adapters")
+    parser.add_argument("--learning-runs", default="", help="comma list of sft out= DIRs to record")
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "sft.json"))
     args = parser.parse_args()
     skip = set(filter(None, args.skip.split(",")))
@@ -163,6 +189,9 @@ def main() -> None:
     result = json.loads(out.read_text()) if out.is_file() else {}
     result.update({"machine": {"platform": platform.platform(), "python": platform.python_version()},
                    "settings": vars(args)})
+    if args.learning_eval:
+        result["learning"] = learning(args.learning_eval, list(filter(None, args.learning_runs.split(","))))
+        skip |= {"ours", "trl", "refresh"} if args.skip == "" else set()
     runs = []
     for mp in ("no", "bf16"):
         order = [("ours", ours), ("trl", trl_run)]
