@@ -357,6 +357,11 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
         raise SFTError("model.adapter: SFT trains fresh adapters on the base model; leave it null")
 
     device_name = model_cfg.device
+    from accelerate.state import AcceleratorState
+
+    # train() may run several times in one process (tests, benchmarks) with another
+    # mixed precision; the process-level state (device, process group) is kept.
+    AcceleratorState._reset_state(reset_partial_state=False)
     accelerator = Accelerator(
         cpu=(device_name == "cpu" or (device_name == "auto" and not torch.cuda.is_available())),
         mixed_precision=resolve_mixed_precision(sc.mixed_precision, resolve_device(device_name)),
