@@ -5,10 +5,10 @@ defaults:
   - default
   - _self_
 limit: 12                  # first 12 demonstrations (~11 s per 800-token sequence, bf16, 1 busy core)
-epochs: 4                  # passes over them
+epochs: 5                  # passes over them (30 optimizer steps)
 batch_size: 1              # one sequence per micro-batch (memory and padding)
 grad_accum: 2              # effective batch 2
-lr: 1.0e-3                 # high: few steps to learn the format
+lr: 2.0e-3                 # high: few steps to learn the format (measured: 1e-3 x 4 epochs parsed 26%, 2e-3 x 5 epochs 42%)
 warmup_ratio: 0.05         # short warm-up
 lora_dropout: 0.0          # no dropout at this scale
 gradient_checkpointing: true  # keeps peak memory near 2 GB at ~900 tokens
