@@ -26,12 +26,15 @@ test: $(STAMP)
 	HF_HUB_OFFLINE=1 $(BIN)/python -m pytest
 
 bench: $(STAMP)
+	$(BIN)/pip install -q torch==2.13.0 -e '.[bench]'
 	$(BIN)/python bench/verify_bench.py
 	$(BIN)/python bench/densify_bench.py
 	$(BIN)/python bench/planners_bench.py
 	$(BIN)/python bench/eval_bench.py
 	$(BIN)/python bench/llm_bench.py
 	$(BIN)/python bench/scoring_bench.py
+	@test -f data/demos/train.jsonl || $(BIN)/narrowpass demos out=data/demos n_train=80 n_eval_id=50 n_eval_ood=0
+	$(BIN)/python bench/sft_bench.py --data data/demos/train.jsonl
 
 lint: $(STAMP)
 	$(BIN)/ruff check geomjax trainer rollout_workers tests bench

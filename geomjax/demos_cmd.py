@@ -14,7 +14,10 @@ def cmd_demos(overrides: Sequence[str]) -> None:
     manifest = build_demos(cfg)
     counts = manifest["counts"]
     rej = manifest["rejection"]
-    print(f"wrote {counts['train']} demonstrations ({rej['train']['solved']}/{rej['train']['drawn']} "
-          f"ID scenes solved), {counts['eval_id']} ID and {counts['eval_ood']} OOD evaluation "
-          f"scenes (expert solved {rej['eval_id']['solved']} and {rej['eval_ood']['solved']}) "
-          f"to {cfg.out}")
+    print(f"wrote {counts['train']} demonstrations, {counts['eval_id']} ID and "
+          f"{counts['eval_ood']} OOD evaluation scenes to {cfg.out} (every scene certified)")
+    for name, stats in rej.items():
+        print(f"  {name}: {stats['scenes']} kept of {stats['layouts_tried']} layouts tried "
+              f"(rejection rate {stats['rejection_rate']:.1%})")
+        for reason, rate in sorted(stats["rejection_rate_by_reason"].items()):
+            print(f"    rejected {rate:.1%}: {reason}")
