@@ -4,7 +4,7 @@ n_train: 4               # expert demonstrations (ID)
 n_eval_id: 2             # ID evaluation scenes
 n_eval_ood: 2            # OOD evaluation scenes
 jobs: 2                  # worker processes for the expert
-policies: [expert, straight, prm_subgoal]  # evaluated side by side on every evaluation scene
+policies: [expert, straight, prm_subgoal, opening_centres, opening_best_heading]  # evaluated side by side on every evaluation scene
 llm_scenes: 2            # the base SmolLM2 (policy=llm) on the first N scenes (0: skip it)
 figures: 1               # best / worst scenes drawn per policy
 plot_scenes: 4           # scenes in scenes.png

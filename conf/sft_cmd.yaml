@@ -4,7 +4,7 @@
 defaults:
   - verifier: default      # the verifier of the failure notes (same as eval and GRPO)
   - reward: default        # reward weights recorded in the notes' statistics
-  - densify: default       # the densifier every answer goes through before verification
+  - densify: local         # the densifier every answer goes through before verification (as eval)
   - prompt: default        # the prompt template (train with the prompt you evaluate with)
   - model: smollm2         # the frozen base model (model=hf model.path=DIR for any HF folder)
   - generation: default    # decoding of the failure-note refresh (greedy by default)
