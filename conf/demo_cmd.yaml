@@ -6,6 +6,8 @@ n_eval_ood: 2            # OOD evaluation scenes
 jobs: 2                  # worker processes for the expert
 policies: [expert, straight, prm_subgoal, opening_centres, opening_best_heading]  # evaluated side by side on every evaluation scene
 llm_scenes: 2            # the base SmolLM2 (policy=llm) on the first N scenes (0: skip it)
+sft_epochs: 2             # short plain and failure-driven SFT runs (sft=cpu, this many epochs; 0: skip them)
+sft_note_prompts: 2       # training prompts the failure-driven run re-answers per epoch
 figures: 1               # best / worst scenes drawn per policy
 plot_scenes: 4           # scenes in scenes.png
 compare_scenes: 2        # scenes in comparison.png (every policy's plan side by side)

@@ -4,9 +4,11 @@ A newcomer's first run, touching every part that exists, at a scale of minutes:
 
 1. data sets (``narrowpass demos``): expert demonstrations on ID scenes, and ID + OOD
    evaluation scenes, with the manifest;
-2. the Table-1 evaluation (``narrowpass eval -m``) of the expert, the straight line and
-   the sub-goal PRM on the evaluation scenes, and of the base SmolLM2 model on the first
-   few (it answers at tens of tokens per second on a CPU);
+2. the Table-1 evaluation (``narrowpass eval -m``) of the planners and heuristics on the
+   evaluation scenes; then short plain and failure-driven LoRA SFT runs (``narrowpass
+   sft sft=cpu``, a couple of epochs on the demonstrations) and the base SmolLM2, the SFT
+   and the failure-driven SFT adapters on the first few scenes (a CPU answers at tens of
+   tokens per second);
 3. figures: the scenes, and the policies' plans side by side.
 
 Every step is the real command with small sizes, so what it prints is what the full
@@ -45,11 +47,21 @@ def cmd_demo(overrides) -> Path:
     common = [f"scenes={mixed}", f"out={out / 'eval'}", f"eval.figures={int(cfg.figures)}",
               "eval.save_states=true"]
     _run(["eval", "-m", f"policy={','.join(cfg.policies)}", *common])
+    llm = []  # (label, adapter folder or None): the model rows of the table
     if int(cfg.llm_scenes) > 0:  # the base model is slow on a CPU: a few scenes only
-        _run(["eval", "policy=llm", f"eval.limit={int(cfg.llm_scenes)}", "eval.batch_size=1",
-              *common])
+        llm.append(("llm", None))
+        for label, notes in (("sft", "false"), ("fd-sft", "true")) if int(cfg.sft_epochs) > 0 else ():
+            run_dir = out / "runs" / label
+            _run(["sft", f"data={data / 'train.jsonl'}", f"out={run_dir}", "sft=cpu",
+                  f"sft.failure_notes={notes}", f"sft.epochs={int(cfg.sft_epochs)}",
+                  f"sft.limit={int(cfg.n_train)}", f"sft.notes_max_prompts={int(cfg.sft_note_prompts)}"])
+            llm.append((label, run_dir / "adapter"))
+        for label, adapter in llm:
+            extra = [f"model.adapter={adapter}", f"eval.label={label}"] if adapter else []
+            _run(["eval", "policy=llm", f"eval.limit={int(cfg.llm_scenes)}", "eval.batch_size=1",
+                  "model.dtype=bfloat16", *extra, *common])
     _run(["plot", f"scenes={mixed}", f"out={out / 'scenes.png'}", f"n={int(cfg.plot_scenes)}"])
-    shown = list(cfg.policies) + (["llm"] if int(cfg.llm_scenes) > 0 else [])
+    shown = list(cfg.policies) + [label for label, _ in llm]
     plans = [str(out / "eval" / p / "scenes.jsonl") for p in shown]
     ids = [json.loads(line)["scene"]["id"]
            for line in mixed.read_text().splitlines()[: min(int(cfg.compare_scenes),
