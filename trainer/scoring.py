@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from geomjax.scene import Scene
-from geomjax.scoring import NO_PLAN, PlanInput, PlanScore, PlanScorer, ScoringConfig
+from geomjax.scoring import NO_PLAN, PlanInput, PlanScore, PlanScorer, ScoringConfig, as_plan
 
 
 @dataclass(frozen=True, eq=False)
@@ -157,11 +157,9 @@ class Scorer:
                                  result.detail or None))
                     plans.append(PlanInput(waypoints=result.waypoints) if result.ok else None)
                 else:
-                    plan = item.plan if isinstance(item.plan, PlanInput) else (
-                        None if item.plan is None else PlanInput(waypoints=np.asarray(item.plan, float)))
-                    has_plan = plan is not None and (plan.waypoints is not None or plan.states is not None)
-                    rows.append((None, has_plan, None, None))
-                    plans.append(plan if plan is not None else PlanInput(reason=NO_PLAN))
+                    plan = as_plan(item.plan)
+                    rows.append((None, plan.waypoints is not None or plan.states is not None, None, None))
+                    plans.append(plan)
             parsed_groups.append(rows)
             plan_groups.append((scene, plans))
         live = [(scene, [p for p in plans if p is not None]) for scene, plans in plan_groups]
