@@ -195,3 +195,24 @@ def test_hydra_config_node_is_accepted(scenes):
     node = OmegaConf.load(conf_dir() / "prompt" / "default.yaml")
     assert PromptBuilder(node).render(scenes[0]) == PromptBuilder(DEFAULT_CFG).render(scenes[0])
     assert PromptBuilder(None).render(scenes[0])  # all defaults
+
+
+def test_compact_prompt_keeps_the_planning_facts_in_a_third_of_the_tokens(scenes):
+    """prompt=compact (the CPU presets): start, goal, workspace, every opening's wall and
+    free y, the object's extents and the row count, at the configured 2 decimals; its
+    user message is at most 40% of the default's characters on every scene."""
+    from geomjax.compose import compose
+
+    compact = OmegaConf.to_container(compose("eval_cmd", ["prompt=compact"]).prompt, resolve=True)
+    builder, default = PromptBuilder(compact), PromptBuilder(DEFAULT_CFG)
+    assert compact["answer_decimals"] == 2
+    for scene in scenes:
+        text = builder.render(scene)
+        assert len(text) <= 0.4 * len(default.render(scene)), scene.id
+        rows = builder.expected_rows(scene)
+        assert f"({rows} rows)" in text and text.count(": wall x ") == len(scene.openings)
+        numbers = [float(v) for v in re.findall(r"-?\d+(?:\.\d+)?", text)]
+        for value in (*scene.start, *scene.goal, *scene.workspace.x, *scene.workspace.y,
+                      *(v for o in scene.openings for v in (*o.x, *o.y))):
+            assert any(abs(value - n) <= 0.005 + 1e-9 for n in numbers), (scene.id, value)
+        assert builder.answer(np.array([[1.234, -2.0, 0.5]])) == "x,y,phi\n1.23,-2,0.5\n"

@@ -148,7 +148,8 @@ class PromptBuilder:
         """The template's variables (documented at the top of conf/prompt/default.jinja)."""
         openings = [
             {"x": self._interval(*o.x), "y": self._interval(*o.y), "width": self.num(o.y[1] - o.y[0]),
-             "thickness": self.num(o.x[1] - o.x[0]), "centre_y": self.num((o.y[0] + o.y[1]) / 2)}
+             "thickness": self.num(o.x[1] - o.x[0]), "centre_y": self.num((o.y[0] + o.y[1]) / 2),
+             "centre_x": self.num((o.x[0] + o.x[1]) / 2)}
             for o in scene.openings
         ]
         gaps = [
