@@ -1,0 +1,399 @@
+"""One GRPO rollout worker: the policy (base + LoRA), a sampler and the shared scorer.
+
+A :class:`RolloutWorker` is a plain class, so the same code runs in-process
+(:class:`rollout_workers.pool.LocalRolloutPool`) and inside a Ray actor
+(:class:`rollout_workers.pool.RayRolloutPool`). It is built from a picklable
+:class:`WorkerSpec`, which is all a Ray actor receives: it loads the model itself
+(nothing heavy crosses the wire) and rebuilds the scorer from its
+:class:`~geomjax.scoring.ScoringConfig`.
+
+Weights: the worker holds a LoRA adapter of the learner's shape (loaded from the SFT
+adapter folder, or created fresh from the same LoRA settings) and overwrites its tensors
+with every :meth:`RolloutWorker.sync`; :meth:`RolloutWorker.digest` hashes what the model
+actually holds (``get_peft_model_state_dict``), not what was sent, so a digest equal to
+the learner's proves the load.
+
+Determinism: each task's G samples draw from a generator seeded by (rollout seed, task
+index) (:mod:`rollout_workers.sampling`), so a task gives the same completions whichever
+worker runs it and whatever tasks share its batch: a dead worker's tasks re-run
+identically on its replacement, and a resumed run redraws the same groups. With
+``batch_size`` at most G (the default) every batch is one task and carries no padding,
+so workers with the same thread count and CPU reproduce the samples bit for bit; larger
+batches put several tasks side by side (left-padded), which changes logits only by
+float rounding. Cross-task batching does not pay on a CPU: measured with SmolLM2-135M,
+4 tasks x G=4, 32 new tokens, 1 thread (``bench/grpo_bench.py``, bench/results/grpo.json):
+35.2 s one task per batch, 37.4 s all 16 rows in one batch, identical samples. The G rows
+of one task already share one prefill, which is where the batch gain is.
+
+Rewards and verdicts come from ONE :meth:`trainer.scoring.Scorer.score_text_groups` call
+for all tasks of a rollout call (one kernel call, one lattice per scene). A user's
+``reward_fn`` (``"module:function"``, ``(text, scene) -> float``) replaces the reward the
+learner trains on; the scorer still parses and verifies, so the verdict statistics
+(``scores``) stay the verifier's.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from geomjax.errors import UserError
+from geomjax.scene import Scene, parse_scene
+from geomjax.scoring import ScoringConfig
+from rollout_workers.sampling import sample_batch, task_generator
+from rollout_workers.types import AdapterWeights, RolloutGroup, RolloutTask, tensors_digest
+
+FAULT_EXIT_CODE = 17  # the test hook's exit status (tells a planned death from a crash)
+
+
+class RolloutConfigError(UserError):
+    """A rollout setting is unusable; the message names the setting (``rollout.*``)."""
+
+
+class WeightSyncError(RuntimeError):
+    """The weights sent do not fit the worker's adapter (names or shapes differ)."""
+
+
+def _plain(value: Any) -> Any:
+    """A Hydra DictConfig/ListConfig as plain dicts/lists (picklable, comparable)."""
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+    except ImportError:  # pragma: no cover - omegaconf ships with hydra
+        return value
+    if isinstance(value, (DictConfig, ListConfig)):
+        return OmegaConf.to_container(value, resolve=True)
+    return value
+
+
+@dataclass(frozen=True)
+class WorkerSpec:
+    """Everything a rollout worker needs, picklable (a Ray actor is built from it alone).
+
+    * ``model``: the ``model`` group as for :func:`trainer.models.load_model`; its
+      ``adapter`` is the SFT adapter folder, or None for a fresh adapter built from
+      ``lora`` (the ``sft`` group's ``lora_r``, ``lora_alpha``, ``lora_dropout``,
+      ``target_modules``, ``seed``: the learner's settings, so the shapes match and a
+      version-0 digest equals the learner's).
+    * sampling: ``temperature`` (> 0), ``top_p``, ``top_k`` (0: off); ``max_new_tokens``
+      an integer or ``auto`` (header + expected_rows x ``tokens_per_row`` +
+      ``margin_tokens``, as :func:`trainer.models.max_new_tokens_for`); ``prefill`` text
+      put after the assistant header (part of ``prompt_ids`` and of the scored text).
+    * ``batch_size``: sequences per decode batch; 0 means one task (its G samples) per
+      batch. Several tasks share a batch only when ``batch_size >= 2 G``.
+    * ``scoring``: the shared scorer's config; ``reward_fn``: optional
+      ``"module:function"`` taking ``(text, scene)`` and returning the reward.
+    * ``threads``: torch CPU threads, set at start (Ray would otherwise leave 1).
+    * ``compile_cache``: JAX's persistent compilation cache for the scorer, as
+      ``runtime.compile_cache`` (``auto``, a folder, or None: off). A Ray actor is a new
+      process and would otherwise compile the verifier again (~25 s on 2 cores).
+    * ``fault_file``: a test hook for the pool's fault tolerance. While that file exists
+      and reads ``exit <task index>`` or ``hang <task index>``, the worker (inside a Ray
+      actor only) that is about to sample that task deletes the file, then exits its
+      process or stops answering. Deleting first makes it fire once: the replacement
+      carries on. A test arms it by writing the file before a rollout call.
+    """
+
+    model: Mapping[str, Any]
+    lora: Mapping[str, Any] = field(default_factory=dict)
+    temperature: float = 1.0
+    top_p: float = 1.0
+    top_k: int = 0
+    max_new_tokens: int | str = "auto"
+    tokens_per_row: int | None = None
+    margin_tokens: int = 16
+    prefill: str | None = None
+    batch_size: int = 0
+    scoring: ScoringConfig = field(default_factory=ScoringConfig)
+    threads: int = 1
+    worker_id: int = 0
+    reward_fn: str | None = None
+    compile_cache: str | None = "auto"
+    fault_file: str | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "model", dict(_plain(self.model) or {}))
+        object.__setattr__(self, "lora", dict(_plain(self.lora) or {}))
+        checks = [
+            (self.temperature > 0 and math.isfinite(self.temperature), "temperature", "must be > 0"),
+            (0 < self.top_p <= 1, "top_p", "must be in (0, 1]"),
+            (self.top_k >= 0, "top_k", "must be >= 0 (0: off)"),
+            (self.max_new_tokens == "auto" or (isinstance(self.max_new_tokens, int)
+                                               and self.max_new_tokens >= 1),
+             "max_new_tokens", "auto or an integer >= 1"),
+            (self.tokens_per_row is None or self.tokens_per_row >= 1, "tokens_per_row", "null or >= 1"),
+            (self.margin_tokens >= 0, "margin_tokens", "must be >= 0"),
+            (self.batch_size >= 0, "batch_size", "must be >= 0 (0: one task per batch)"),
+            (self.threads >= 1, "threads", "must be >= 1 (torch threads per worker)"),
+            (self.reward_fn is None or ":" in self.reward_fn, "reward_fn",
+             "a 'module:function' path, e.g. mypkg.rewards:toy"),
+        ]
+        for ok, key, what in checks:
+            if not ok:
+                raise RolloutConfigError(f"rollout.{key}={getattr(self, key)!r}: {what}")
+        if not isinstance(self.scoring, ScoringConfig):
+            raise RolloutConfigError(f"rollout.scoring: a geomjax.scoring.ScoringConfig, "
+                                     f"not {type(self.scoring).__name__}")
+
+    def with_worker_id(self, worker_id: int) -> WorkerSpec:
+        """The same spec for worker ``worker_id`` (a pool numbers its workers)."""
+        from dataclasses import replace
+
+        return replace(self, worker_id=int(worker_id))
+
+
+def resolve_reward_fn(path: str) -> Callable[[str, Scene], float]:
+    """Import ``"module:function"`` (``rollout.reward_fn``); a clear error if it is not there."""
+    module_name, _, attr = path.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise RolloutConfigError(f"rollout.reward_fn={path}: cannot import {module_name}: {err}") from None
+    fn = module
+    for part in attr.split("."):
+        fn = getattr(fn, part, None)
+        if fn is None:
+            raise RolloutConfigError(f"rollout.reward_fn={path}: {module_name} has no {attr}")
+    if not callable(fn):
+        raise RolloutConfigError(f"rollout.reward_fn={path}: {attr} is not callable")
+    return fn
+
+
+def lora_state(model: Any) -> dict[str, torch.Tensor]:
+    """The LoRA tensors as peft names them (adapter name stripped): what sync and digest use."""
+    from peft import get_peft_model_state_dict
+
+    return dict(get_peft_model_state_dict(model))
+
+
+def compact_score(answer: Any) -> dict:
+    """The verdict fields a learner logs per completion (RolloutGroup.scores).
+
+    ``first_index`` is the first failing waypoint (index into [start, w1..wn, goal]),
+    None when feasible or when there was nothing to verify.
+    """
+    verdict = answer.verdict
+    return {"parse_ok": bool(answer.parse_ok), "parse_reason": answer.parse_reason,
+            "violation": answer.violation,
+            "first_index": None if verdict is None else verdict.get("first_fail_waypoint"),
+            "feasible": bool(answer.feasible), "reward": float(answer.reward)}
+
+
+class RolloutWorker:
+    """Samples and scores GRPO groups with the LoRA weights it was last synced to."""
+
+    def __init__(self, spec: WorkerSpec, *, allow_fault: bool = False) -> None:
+        from trainer.models import GenerationConfig, load_model, stop_token_ids
+        from trainer.scoring import Scorer
+
+        # Ray sets torch to 1 thread inside actors; an in-process worker would inherit the
+        # learner's setting. Either way the spec decides.
+        torch.set_num_threads(int(spec.threads))
+        from geomjax.runtime import resolve_cache_dir, use_compilation_cache
+
+        use_compilation_cache(resolve_cache_dir(spec.compile_cache))
+        self.spec = spec
+        self.worker_id = spec.worker_id
+        self._allow_fault = allow_fault
+        loaded = load_model(spec.model)
+        if loaded.adapter is None:
+            from trainer.sft import SFTConfig, add_lora
+
+            try:
+                lora = SFTConfig.from_cfg(spec.lora)
+            except UserError as err:
+                raise RolloutConfigError(f"rollout.lora: {err}") from None
+            loaded.model = add_lora(loaded.model, lora)
+            loaded.model.eval()
+        self.loaded = loaded
+        self.tokenizer = loaded.tokenizer
+        self.stop_ids = stop_token_ids(self.tokenizer)
+        self.gen_cfg = GenerationConfig(do_sample=True, temperature=spec.temperature,
+                                        top_p=spec.top_p, top_k=spec.top_k,
+                                        max_new_tokens=spec.max_new_tokens,
+                                        tokens_per_row=spec.tokens_per_row,
+                                        margin_tokens=spec.margin_tokens, prefill=spec.prefill)
+        self.scorer = Scorer(spec.scoring)
+        self.reward_fn = resolve_reward_fn(spec.reward_fn) if spec.reward_fn else None
+        self.version = 0
+        self._names = sorted(lora_state(loaded.model))
+
+    # -- weights ---------------------------------------------------------------------
+
+    def sync(self, weights: AdapterWeights) -> tuple[int, str]:
+        """Load the learner's LoRA tensors; later rollouts sample with them.
+
+        Returns (version, digest) of what the model now holds.
+        """
+        from peft import set_peft_model_state_dict
+
+        sent = sorted(weights.tensors)
+        if sent != self._names:
+            missing = sorted(set(self._names) - set(sent))[:3]
+            extra = sorted(set(sent) - set(self._names))[:3]
+            raise WeightSyncError(f"adapter version {weights.version}: tensor names differ from the "
+                                  f"worker's adapter (missing {missing}, unexpected {extra}); "
+                                  "are the learner's and the workers' LoRA settings the same?")
+        current = lora_state(self.loaded.model)
+        tensors = {}
+        for name in sent:
+            arr = np.asarray(weights.tensors[name])
+            if tuple(arr.shape) != tuple(current[name].shape):
+                raise WeightSyncError(f"adapter version {weights.version}: {name} has shape "
+                                      f"{tuple(arr.shape)}, the worker's {tuple(current[name].shape)}")
+            tensors[name] = torch.from_numpy(np.array(arr, dtype=np.float32, copy=True))
+        result = set_peft_model_state_dict(self.loaded.model, tensors)
+        unexpected = list(getattr(result, "unexpected_keys", []) or [])
+        if unexpected:
+            raise WeightSyncError(f"adapter version {weights.version}: peft did not load {unexpected[:3]}")
+        self.version = int(weights.version)
+        return self.digest()
+
+    def digest(self) -> tuple[int, str]:
+        """(version, digest of the LoRA tensors the model holds now)."""
+        return self.version, tensors_digest(lora_state(self.loaded.model))
+
+    # -- rollout ---------------------------------------------------------------------
+
+    def max_new_tokens(self, expected_rows: int) -> int:
+        """The token budget of an answer of ``expected_rows`` rows (``rollout.max_new_tokens``)."""
+        from trainer.models import max_new_tokens_for
+
+        return max_new_tokens_for(self.tokenizer, int(expected_rows), self.gen_cfg)
+
+    def prompt_ids(self, task: RolloutTask) -> list[int]:
+        """The prompt exactly as sampling sees it: chat template, assistant header, prefill."""
+        from trainer.models import prompt_ids
+
+        return prompt_ids(self.tokenizer, task.messages, self.spec.prefill)
+
+    def _check_lengths(self, tasks: Sequence[RolloutTask], prompts: Mapping[int, list[int]],
+                       scenes: Mapping[int, Scene]) -> None:
+        """Prompt + answer budget must fit the model's positions (else garbage, or a crash)."""
+        limit = getattr(getattr(self.loaded.model, "config", None), "max_position_embeddings", None)
+        if not limit:
+            return
+        for t in tasks:
+            need = len(prompts[t.index]) + self.max_new_tokens(t.expected_rows)
+            if need > int(limit):
+                raise RolloutConfigError(
+                    f"rollout.max_new_tokens: task {t.index} (scene {scenes[t.index].id}) "
+                    f"needs {len(prompts[t.index])} prompt + {self.max_new_tokens(t.expected_rows)} new tokens, "
+                    f"more than the model's {limit} positions (shorten the prompt or the budget)")
+
+    def _batches(self, tasks: Sequence[RolloutTask], prompts: Mapping[int, list[int]],
+                 group_size: int) -> list[list[RolloutTask]]:
+        """Tasks cut into decode batches: similar prompt lengths together (little padding)."""
+        per_batch = max(1, int(self.spec.batch_size) // group_size) if self.spec.batch_size else 1
+        order = sorted(tasks, key=lambda t: (len(prompts[t.index]), t.index))
+        return [order[i:i + per_batch] for i in range(0, len(order), per_batch)]
+
+    def _maybe_fault(self, batch: Sequence[RolloutTask]) -> None:
+        """The test hook (``fault_file``): exit or hang before sampling the armed task, once."""
+        if not self._allow_fault or not self.spec.fault_file:
+            return
+        path = Path(self.spec.fault_file)
+        try:
+            mode, index = path.read_text().split()
+        except (FileNotFoundError, ValueError):
+            return
+        if mode not in ("exit", "hang") or all(t.index != int(index) for t in batch):
+            return
+        try:
+            path.unlink()  # consumed: the replacement worker must not fault again
+        except FileNotFoundError:
+            return
+        if mode == "hang":
+            while True:  # the pool's ray.timeout_s must notice and replace this worker
+                time.sleep(60)
+        os._exit(FAULT_EXIT_CODE)
+
+    def rollout(self, tasks: Sequence[RolloutTask], group_size: int, seed: int) -> list[RolloutGroup]:
+        """``group_size`` completions per task, scored in one call; groups sorted by index.
+
+        ``timings`` of a group are its share of this call: ``generate_s`` its decode
+        batch's time divided among the batch's tasks, ``score_s`` the one scorer call's
+        time divided among all tasks; summed over groups they give the worker's totals.
+        ``completion_tokens`` counts the group's new tokens.
+        """
+        if group_size < 1:
+            raise RolloutConfigError(f"grpo.group_size={group_size}: must be >= 1")
+        indices = [t.index for t in tasks]
+        if len(set(indices)) != len(indices):
+            raise ValueError(f"rollout: task indices repeat: {sorted(indices)}")
+        if not tasks:
+            return []
+        tok, device = self.tokenizer, self.loaded.device
+        # Scenes first: a malformed scene fails before any sampling time is spent.
+        scenes = {t.index: t.scene if isinstance(t.scene, Scene)
+                  else parse_scene(t.scene, where=f"rollout task {t.index}") for t in tasks}
+        prompts = {t.index: self.prompt_ids(t) for t in tasks}
+        self._check_lengths(tasks, prompts, scenes)
+        samples: dict[int, list] = {}
+        gen_share: dict[int, float] = {}
+        for batch in self._batches(tasks, prompts, group_size):
+            self._maybe_fault(batch)
+            start = time.perf_counter()
+            out = sample_batch(
+                self.loaded.model, [prompts[t.index] for t in batch], group_size,
+                [task_generator(seed, t.index, device) for t in batch],
+                [self.max_new_tokens(t.expected_rows) for t in batch],
+                temperature=self.spec.temperature, top_p=self.spec.top_p, top_k=self.spec.top_k,
+                stop_ids=self.stop_ids, pad_id=tok.pad_token_id, device=device)
+            took = time.perf_counter() - start
+            for task, group in zip(batch, out, strict=True):
+                samples[task.index] = group
+                gen_share[task.index] = took / len(batch)
+        stops = set(self.stop_ids)
+        prefill = self.spec.prefill or ""
+        texts = {t.index: [prefill + self._decode(c.ids, stops) for c in samples[t.index]] for t in tasks}
+        rewards, scores, score_s = self.score_groups([scenes[t.index] for t in tasks],
+                                                     [texts[t.index] for t in tasks])
+        score_share = score_s / len(tasks)
+        groups = []
+        for k, task in enumerate(tasks):
+            group = samples[task.index]
+            groups.append(RolloutGroup(
+                index=task.index, scene_id=scenes[task.index].id, prompt_ids=prompts[task.index],
+                completion_ids=[c.ids for c in group], sampling_logprobs=[c.logprobs for c in group],
+                finished=[c.finished for c in group], texts=texts[task.index],
+                rewards=rewards[k], scores=scores[k],
+                adapter_version=self.version, worker_id=self.worker_id,
+                timings={"generate_s": gen_share[task.index], "score_s": score_share,
+                         "completion_tokens": float(sum(len(c.ids) for c in group))}))
+        return sorted(groups, key=lambda g: g.index)
+
+    def score_groups(self, scenes: Sequence[Scene], texts: Sequence[Sequence[str]]
+                     ) -> tuple[list[list[float]], list[list[dict]], float]:
+        """Rewards and compact verdicts of every task's answers, from ONE scorer call.
+
+        One call for the whole rollout: the verifier runs one kernel call over all G x
+        tasks answers, and each scene's answers share one lattice. With ``reward_fn``
+        the rewards are its values; the verdicts stay the scorer's. Returns
+        (rewards, scores, seconds).
+        """
+        start = time.perf_counter()
+        scored = self.scorer.score_text_groups(list(zip(scenes, texts, strict=True)))
+        if self.reward_fn is not None:
+            rewards = [[float(self.reward_fn(text, scene)) for text in group]
+                       for scene, group in zip(scenes, texts, strict=True)]
+        else:
+            rewards = [[float(a.reward) for a in answers] for answers in scored]
+        scores = [[compact_score(a) for a in answers] for answers in scored]
+        return rewards, scores, time.perf_counter() - start
+
+    def _decode(self, ids: Sequence[int], stops: set[int]) -> str:
+        body = list(ids[:-1]) if ids and ids[-1] in stops else list(ids)
+        return self.tokenizer.decode(body, skip_special_tokens=False, clean_up_tokenization_spaces=False)
+
+
+__all__ = ["FAULT_EXIT_CODE", "RolloutConfigError", "RolloutWorker", "WeightSyncError", "WorkerSpec",
+           "compact_score", "lora_state", "resolve_reward_fn"]
