@@ -9,8 +9,10 @@ G) stay the sweep axes of the run config.
 Why the logged loss is near 0 at ``num_iterations = 1`` while the gradient is not: the
 rollouts were sampled from the current policy, so the importance ratio
 r_t = exp(logp_t - logp_old_t) is exactly 1 in value, and the surrogate's value is the
-advantage-weighted mean of ones, i.e. the mean advantage, which group normalisation
-makes 0 (plus beta times a KL that starts at 0 when the policy equals the reference).
+advantage-weighted mean of ones: the mean advantage, which group normalisation makes 0
+for ``grpo`` and ``token_mean`` (for ``sequence_sum`` it is -mean_g A_g |Y_g|, non-zero
+only through unequal completion lengths), plus beta times a KL that starts at 0 when the
+policy equals the reference.
 Its gradient is A * grad(logp_t) (grad r_t = r_t grad logp_t with r_t = 1): the paper's
 mean_g A_g grad log p(Y_g). So watch reward and KL, not the loss value.
 """
@@ -158,7 +160,7 @@ def policy_loss(logp: torch.Tensor, old_logp: torch.Tensor, advantages: torch.Te
     if ref_logp is not None and beta != 0.0:
         kl = k3_kl(logp, ref_logp)
         per_token = per_token + beta * kl
-        kl_mean = float((kl * mask).sum() / mask.sum().clamp(min=1))
+        kl_mean = float((kl.detach() * mask).sum() / mask.sum().clamp(min=1))
     max_len = max_completion_length or int(mask.shape[1])
     loss = LOSS_AGGREGATIONS[loss_type](per_token, mask, max_len)
     with torch.no_grad():

@@ -1,0 +1,933 @@
+"""The GRPO learner: the paper's Level 2, refining the SFT LoRA adapters with the verifier's reward.
+
+One step (Algorithm 1 of the paper, with TRL's names for the knobs):
+
+1. pick ``prompts_per_step`` training scenes: the scene order of epoch e is a permutation
+   drawn from ``(seed, e)`` alone, and step s takes the next slice of it, so a step's
+   prompts depend on (seed, step) only (resume needs nothing else);
+2. build one :class:`~rollout_workers.types.RolloutTask` per scene with the prompt
+   builder's messages and hand them to the rollout source (Ray workers or an in-process
+   pool, :mod:`rollout_workers.pool`), which samples G completions each with the current
+   adapter, scores them with the shared scorer and returns their sampling log-probs;
+3. refuse groups sampled with an adapter older than ``max_version_lag`` versions;
+4. group-relative advantages, per-token log-probs of the completion tokens (logits divided
+   by the sampling temperature, as the workers do), the frozen reference's log-probs, and
+   the clipped surrogate + beta * k3 KL, all from :mod:`trainer.grpo_algos`;
+5. backward over micro-batches (weighted so that the sum is the loss over the whole
+   batch), clip, AdamW step; ``num_iterations`` such updates on the same rollouts;
+6. version += 1 and the new LoRA weights go to every worker (digests compared).
+
+The logged loss carries no signal at ``num_iterations = 1`` although the gradient does:
+the importance ratio is 1 in value, so the surrogate's value is an advantage-weighted
+mean of ones: 0 for the per-token-mean aggregations (``grpo``, ``token_mean``: the mean
+advantage, 0 by construction), and -mean_g A_g |Y_g| for ``sequence_sum`` (the
+completions' lengths weigh in, so it is 0 only when they are equal). Its gradient is the
+paper's mean_g A_g grad log p(Y_g) all the same. The full argument is in
+:mod:`trainer.grpo_algos`. Watch reward and kl, not the loss.
+
+Model: the frozen base (``model`` group) + the SFT adapter loaded trainable as
+``default`` + the same folder loaded again, frozen, as ``ref``: one base model in memory,
+and a policy equal to the SFT adapter has KL exactly 0 (``reference=base`` measures the KL
+to the bare base model instead, with the adapter disabled). Only LoRA weights require
+grad. The learner runs with every dropout off (LoRA dropout included): the workers sample
+without dropout, and the ratio must compare the same function.
+
+Determinism: a step's prompts and its rollout seed are functions of (seed, step); the
+workers draw each task's completions from a stream of (rollout seed, task index)
+(:mod:`rollout_workers.sampling`); checkpoints (:mod:`trainer.checkpoint`) hold the LoRA
+weights, optimizer, scheduler, RNG states, step and adapter version. So ``resume=true``
+after a kill ends with the adapter of an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from geomjax.config import config_from_mapping
+from geomjax.errors import UserError
+from rollout_workers.types import AdapterWeights, RolloutGroup, RolloutTask
+from trainer import checkpoint as ckpt
+from trainer.grpo_algos import group_advantages, k3_kl, policy_loss
+
+DEFAULT_TARGETS = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
+VIOLATIONS = ("out_of_workspace", "collision", "swept_collision", "step_size", "unparsed")
+LOG_COLUMNS = ("version", "reward", "reward_std", "frac_reward_zero_std", "kl", "loss", "entropy",
+               "clip_ratio/low_mean", "clip_ratio/high_mean", "ratio/mean", "grad_norm", "lr",
+               "completions/mean_length", "completions/clipped_ratio", "parse_rate",
+               "success_rate", *[f"violation/{v}" for v in VIOLATIONS], "groups_kept",
+               "time/rollout", "time/generate", "time/score", "time/learn", "time/sync", "time/step")
+
+
+class GRPOError(UserError):
+    """A GRPO setting, input or rollout is unusable; the message names it."""
+
+
+@dataclass(frozen=True)
+class GRPOConfig:
+    """The ``grpo`` group (conf/grpo/default.yaml documents every field and its source)."""
+
+    alpha: float | None = None
+    beta_kl: float = 0.04
+    group_size: int = 8
+    prompts_per_step: int = 8
+    steps: int = 200
+    lr: float = 1.0e-5
+    weight_decay: float = 0.0
+    betas: tuple[float, ...] = (0.9, 0.999)
+    schedule: str = "constant"
+    warmup_steps: int = 0
+    warmup_ratio: float = 0.0
+    temperature: float = 1.0
+    top_p: float = 1.0
+    top_k: int = 0
+    max_new_tokens: int | str = "auto"
+    epsilon: float = 0.2
+    epsilon_high: float | None = None
+    scale_rewards: str = "group"
+    adv_eps: float = 1.0e-4
+    loss_type: str = "sequence_sum"
+    num_iterations: int = 1
+    zero_std_groups: str = "keep"
+    mask_truncated_completions: bool = False
+    max_version_lag: int = 0
+    reference: str = "sft"
+    init: str = "sft"
+    lora_r: int = 16
+    lora_alpha: float = 32
+    target_modules: tuple[str, ...] = DEFAULT_TARGETS
+    micro_batch: int = 4
+    max_grad_norm: float = 1.0
+    gradient_checkpointing: bool = False
+    mixed_precision: str = "auto"
+    seed: int = 0
+    threads: int = 2
+    checkpoint_every: int = 50
+    checkpoint_keep: int = 2
+    log_every: int = 1
+    log_completions: int = 1
+    summary_steps: int = 10
+    progress: bool | str = "auto"
+
+    def __post_init__(self) -> None:
+        from trainer.grpo_algos import ADVANTAGE_SCALINGS, LOSS_AGGREGATIONS
+
+        checks = [
+            (self.alpha is None or self.alpha > 0, "alpha", "null or > 0"),
+            (self.beta_kl >= 0, "beta_kl", "must be >= 0"),
+            (self.group_size >= 2, "group_size", "must be >= 2 (advantages are relative to the group)"),
+            (self.prompts_per_step >= 1, "prompts_per_step", "must be >= 1"),
+            (self.steps >= 1, "steps", "must be >= 1"),
+            (self.lr > 0, "lr", "must be > 0"),
+            (len(self.betas) == 2, "betas", "must be two numbers"),
+            (self.schedule in ("constant", "cosine", "linear"), "schedule", "constant, cosine or linear"),
+            (self.warmup_steps >= 0 and 0 <= self.warmup_ratio < 1, "warmup_ratio",
+             "warmup_steps >= 0 and warmup_ratio in [0, 1)"),
+            (self.temperature > 0, "temperature", "must be > 0 (GRPO samples)"),
+            (0 < self.top_p <= 1, "top_p", "must be in (0, 1]"),
+            (self.top_k >= 0, "top_k", "must be >= 0"),
+            (self.max_new_tokens == "auto" or (isinstance(self.max_new_tokens, int)
+                                              and self.max_new_tokens >= 1),
+             "max_new_tokens", "auto or an integer >= 1"),
+            (0 < self.epsilon < 1, "epsilon", "must be in (0, 1)"),
+            (self.epsilon_high is None or self.epsilon_high > 0, "epsilon_high", "null or > 0"),
+            (self.scale_rewards in ADVANTAGE_SCALINGS, "scale_rewards", ", ".join(ADVANTAGE_SCALINGS)),
+            (self.adv_eps > 0, "adv_eps", "must be > 0"),
+            (self.loss_type in LOSS_AGGREGATIONS, "loss_type", ", ".join(LOSS_AGGREGATIONS)),
+            (self.num_iterations >= 1, "num_iterations", "must be >= 1"),
+            (self.zero_std_groups in ("keep", "drop"), "zero_std_groups", "keep or drop"),
+            (self.max_version_lag >= 0, "max_version_lag", "must be >= 0"),
+            (self.reference in ("sft", "base"), "reference", "sft or base"),
+            (self.init in ("sft", "fresh"), "init", "sft or fresh"),
+            (not (self.init == "fresh" and self.reference == "sft"), "reference",
+             "sft needs an SFT adapter; with grpo.init=fresh use grpo.reference=base"),
+            (self.lora_r >= 1, "lora_r", "must be >= 1"),
+            (len(self.target_modules) > 0, "target_modules", "must name at least one module"),
+            (self.micro_batch >= 1, "micro_batch", "must be >= 1"),
+            (self.max_grad_norm >= 0, "max_grad_norm", "must be >= 0"),
+            (self.mixed_precision in ("auto", "no", "bf16", "fp16"), "mixed_precision",
+             "auto, no, bf16 or fp16"),
+            (self.threads >= 0, "threads", "must be >= 0"),
+            (self.checkpoint_every >= 0, "checkpoint_every", "must be >= 0"),
+            (self.checkpoint_keep >= 1, "checkpoint_keep", "must be >= 1"),
+            (self.log_every >= 1, "log_every", "must be >= 1"),
+            (self.log_completions >= 0, "log_completions", "must be >= 0"),
+            (self.summary_steps >= 1, "summary_steps", "must be >= 1"),
+            (self.progress in (True, False, "auto"), "progress", "true, false or auto"),
+        ]
+        for ok, key, what in checks:
+            if not ok:
+                raise GRPOError(f"grpo.{key}={getattr(self, key)!r}: {what}")
+
+    @classmethod
+    def from_cfg(cls, cfg: Mapping[str, Any] | None) -> GRPOConfig:
+        if isinstance(cfg, cls):
+            return cfg
+        if cfg is not None and cfg.get("mixed_precision") is False:  # YAML 1.1 reads `no` as false
+            cfg = {**cfg, "mixed_precision": "no"}
+        return config_from_mapping(cls, cfg, "grpo", GRPOError)
+
+    @property
+    def optimizer_steps(self) -> int:
+        return self.steps * self.num_iterations
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """The ``rollout`` group (conf/rollout/default.yaml documents every field)."""
+
+    num_workers: int = 2
+    cpus_per_worker: float | None = None
+    threads: int = 1
+    batch_size: int = 0
+    max_restarts: int = 3
+    prefill: str | None = None
+    reward_fn: str | None = None
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.num_workers >= 0, "num_workers", "must be >= 0 (0: in-process)"),
+            (self.cpus_per_worker is None or self.cpus_per_worker > 0, "cpus_per_worker",
+             "null or > 0 (fractions allowed)"),
+            (self.threads >= 1, "threads", "must be >= 1"),
+            (self.batch_size >= 0, "batch_size", "must be >= 0 (0: one task per batch)"),
+            (self.max_restarts >= 0, "max_restarts", "must be >= 0"),
+            (self.reward_fn is None or ":" in self.reward_fn, "reward_fn",
+             "null or module:function"),
+        ]
+        for ok, key, what in checks:
+            if not ok:
+                raise GRPOError(f"rollout.{key}={getattr(self, key)!r}: {what}")
+
+    @classmethod
+    def from_cfg(cls, cfg: Mapping[str, Any] | None) -> RolloutConfig:
+        if isinstance(cfg, cls):
+            return cfg
+        return config_from_mapping(cls, cfg, "rollout", GRPOError)
+
+
+# ------------------------------------------------------------------------------------
+# pieces
+
+
+def step_scene_indices(n_scenes: int, per_step: int, seed: int, step: int) -> list[int]:
+    """The scenes of step ``step``: the next ``per_step`` of the epochs' permutations.
+
+    Epoch e's order is :func:`trainer.sft.epoch_order` (a permutation from (seed, e)); the
+    epochs are laid end to end and step s reads positions s * per_step onwards, so every
+    scene is seen once per epoch and a step's scenes depend on (seed, step) alone.
+    """
+    from trainer.sft import epoch_order
+
+    out: list[int] = []
+    for pos in range(step * per_step, (step + 1) * per_step):
+        epoch, k = divmod(pos, n_scenes)
+        out.append(int(epoch_order(n_scenes, seed, epoch)[k]))
+    return out
+
+
+def rollout_seed(seed: int, step: int) -> int:
+    """The rollout seed of a step (the workers derive one stream per task from it)."""
+    return int(np.random.SeedSequence([int(seed), int(step), 0x67727030]).generate_state(1)[0])
+
+
+def check_versions(groups: Sequence[RolloutGroup], version: int, max_lag: int) -> int:
+    """The largest version lag among ``groups``; GRPOError past ``max_lag``."""
+    worst = 0
+    for g in groups:
+        lag = version - int(g.adapter_version)
+        if lag < 0:
+            raise GRPOError(f"group {g.index} (scene {g.scene_id}) claims adapter version "
+                            f"{g.adapter_version}, newer than the learner's {version}")
+        if lag > max_lag:
+            raise GRPOError(f"group {g.index} (scene {g.scene_id}) was sampled with adapter version "
+                            f"{g.adapter_version}, the learner is at version {version}: lag {lag} > "
+                            f"grpo.max_version_lag={max_lag} (raise it to accept stale groups; the "
+                            "importance ratio and clipping then correct them)")
+        worst = max(worst, lag)
+    return worst
+
+
+@dataclass(frozen=True)
+class Row:
+    """One completion of the batch: prompt ids, completion ids, sampling log-probs, advantage."""
+
+    prompt_ids: list[int]
+    completion_ids: list[int]
+    old_logprobs: list[float]
+    advantage: float
+
+
+def batch_rows(groups: Sequence[RolloutGroup], advantages: Any, *, mask_truncated: bool = False) -> list[Row]:
+    """The completions that enter the loss: kept groups, non-empty completions (and, with
+    ``mask_truncated``, only finished ones), with their group-relative advantages."""
+    rows = []
+    for k, g in enumerate(groups):
+        if not bool(advantages.keep[k]):
+            continue
+        for j in range(g.group_size):
+            if not g.completion_ids[j] or (mask_truncated and not g.finished[j]):
+                continue
+            rows.append(Row(list(g.prompt_ids), list(g.completion_ids[j]),
+                            list(g.sampling_logprobs[j]), float(advantages.values[k, j])))
+    return rows
+
+
+def collate_rows(rows: Sequence[Row], pad_id: int, device: torch.device) -> dict[str, torch.Tensor]:
+    """[left-padded prompt | right-padded completion]: every completion starts at the same
+    column, so the logits of the last T + 1 positions hold all completion predictions."""
+    p_width = max(len(r.prompt_ids) for r in rows)
+    t_width = max(len(r.completion_ids) for r in rows)
+    ids, attn, cmask, old, adv = [], [], [], [], []
+    for r in rows:
+        lp, lc = len(r.prompt_ids), len(r.completion_ids)
+        ids.append([pad_id] * (p_width - lp) + r.prompt_ids + r.completion_ids + [pad_id] * (t_width - lc))
+        attn.append([0] * (p_width - lp) + [1] * (lp + lc) + [0] * (t_width - lc))
+        cmask.append([1.0] * lc + [0.0] * (t_width - lc))
+        old.append(r.old_logprobs + [0.0] * (t_width - lc))
+        adv.append(r.advantage)
+    attention = torch.tensor(attn, device=device)
+    return {"input_ids": torch.tensor(ids, device=device), "attention_mask": attention,
+            "position_ids": (attention.cumsum(-1) - 1).clamp(min=0),
+            "completion_mask": torch.tensor(cmask, device=device),
+            "old_logprobs": torch.tensor(old, dtype=torch.float32, device=device),
+            "advantages": torch.tensor(adv, dtype=torch.float32, device=device),
+            "width": torch.tensor(t_width)}
+
+
+def completion_logprobs(model: Any, batch: Mapping[str, torch.Tensor], temperature: float,
+                        *, with_entropy: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """(B, T) log-probs of the completion tokens under ``model`` at ``temperature``, and
+    (without grad) the per-token entropy of the same distributions when asked."""
+    width = int(batch["width"])
+    out = model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"],
+                position_ids=batch["position_ids"], logits_to_keep=width + 1, use_cache=False)
+    logits = out.logits[:, :-1, :].float() / temperature
+    targets = batch["input_ids"][:, -width:]
+    logp_all = torch.log_softmax(logits, dim=-1)
+    logp = logp_all.gather(-1, targets[..., None]).squeeze(-1)
+    entropy = None
+    if with_entropy:
+        with torch.no_grad():
+            entropy = -(logp_all.exp() * logp_all).sum(-1)
+    return logp, entropy
+
+
+def _micro_weight(loss_type: str, rows: int, tokens: float, total_rows: int, total_tokens: float) -> float:
+    """The share of the step's loss one micro-batch carries: per-token means weigh by
+    tokens, the per-completion aggregations by completions."""
+    if loss_type == "token_mean":
+        return tokens / max(1.0, total_tokens)
+    return rows / max(1, total_rows)
+
+
+def group_metrics(groups: Sequence[RolloutGroup]) -> dict[str, float]:
+    """Reward and verdict statistics of a step's groups (TRL's metric names where they exist)."""
+    rewards = [np.asarray(g.rewards, dtype=np.float64) for g in groups]
+    flat = np.concatenate(rewards) if rewards else np.zeros(0)
+    scores = [s for g in groups for s in g.scores]
+    n = max(1, len(scores))
+    kinds = Counter()
+    for s in scores:
+        if s.get("feasible"):
+            continue
+        kinds["unparsed" if not s.get("parse_ok") else (s.get("violation") or "unparsed")] += 1
+    lengths = [len(c) for g in groups for c in g.completion_ids]
+    finished = [f for g in groups for f in g.finished]
+    out = {"reward": float(flat.mean()) if flat.size else 0.0,
+           "reward_std": float(np.mean([r.std() for r in rewards])) if rewards else 0.0,
+           "frac_reward_zero_std": float(np.mean([np.isclose(r.std(), 0.0) for r in rewards]))
+           if rewards else 0.0,
+           "completions/mean_length": float(np.mean(lengths)) if lengths else 0.0,
+           "completions/clipped_ratio": float(1 - np.mean(finished)) if finished else 0.0,
+           "parse_rate": sum(bool(s.get("parse_ok")) for s in scores) / n,
+           "success_rate": sum(bool(s.get("feasible")) for s in scores) / n,
+           "time/generate": float(sum(g.timings.get("generate_s", 0.0) for g in groups)),
+           "time/score": float(sum(g.timings.get("score_s", 0.0) for g in groups))}
+    out.update({f"violation/{v}": kinds.get(v, 0) / n for v in VIOLATIONS})
+    return out
+
+
+def lora_weights(peft_model: Any, version: int, adapter_name: str = "default") -> AdapterWeights:
+    """The adapter's LoRA tensors as float32 NumPy, by peft name (what workers load)."""
+    from peft import get_peft_model_state_dict
+
+    state = get_peft_model_state_dict(peft_model, adapter_name=adapter_name)
+    return AdapterWeights(version=int(version),
+                          tensors={k: v.detach().float().cpu().numpy().copy() for k, v in state.items()})
+
+
+def check_adapter_folder(path: str | Path, key: str = "adapter") -> Path:
+    path = Path(str(path)).expanduser()
+    if not path.is_dir():
+        raise GRPOError(f"{key}={path}: no such folder (the SFT adapter: narrowpass sft ... out=DIR -> DIR/adapter)")
+    for name in ("adapter_config.json", "adapter_model.safetensors"):
+        if not (path / name).is_file():
+            raise GRPOError(f"{key}={path}: not a peft adapter folder (no {name})")
+    return path
+
+
+def load_training_scenes(path: str | Path) -> list[Any]:
+    """Training scenes: scene lines or demos records ``{"scene": ...}`` (ids unique)."""
+    from geomjax.scene import iter_scenes
+
+    path = Path(str(path)).expanduser()
+    if not path.is_file():
+        raise GRPOError(f"data={path}: no such file (training scenes JSONL: scenes or demos records)")
+    scenes = list(iter_scenes(path))
+    if not scenes:
+        raise GRPOError(f"data={path}: the file holds no scenes")
+    ids = [s.id for s in scenes]
+    if len(set(ids)) != len(ids):
+        dup = next(i for i in ids if ids.count(i) > 1)
+        raise GRPOError(f"data={path}: scene id {dup!r} appears twice")
+    return scenes
+
+
+def scoring_config(cfg: Mapping[str, Any], gc: GRPOConfig) -> Any:
+    """The shared scorer's config (verifier, reward, densify) with ``grpo.alpha`` applied."""
+    from geomjax.scoring import ScoringConfig
+
+    scoring = ScoringConfig.from_cfg(cfg)
+    if gc.alpha is not None:
+        scoring = replace(scoring, reward=replace(scoring.reward, alpha=float(gc.alpha)))
+    return scoring
+
+
+def _plain(cfg: Any) -> dict:
+    from omegaconf import DictConfig, OmegaConf
+
+    return OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+
+
+def _freeze_dropout(model: Any) -> None:
+    """Train mode (gradient checkpointing acts) with every dropout an identity."""
+    model.train()
+    for module in model.modules():
+        if isinstance(module, torch.nn.Dropout):
+            module.eval()
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """A run's typed settings and inputs, checked before anything heavy loads."""
+
+    grpo: GRPOConfig
+    rollout: RolloutConfig
+    model: Any
+    adapter: Path | None
+    scenes: list
+
+
+def check_inputs(cfg: Mapping[str, Any]) -> Inputs:
+    """Every group typed and every input file read (sweeps call it before any job starts);
+    a GRPOError / UserError names the setting or file."""
+    from rollout_workers.ray_session import RayConfig
+    from trainer.models import ModelConfig
+    from trainer.prompts import PromptBuilder
+
+    cfg = _plain(cfg)
+    gc = GRPOConfig.from_cfg(cfg.get("grpo"))
+    rc = RolloutConfig.from_cfg(cfg.get("rollout"))
+    RayConfig.from_cfg(cfg.get("ray"))
+    model_cfg = ModelConfig.from_cfg(cfg.get("model"))
+    PromptBuilder(cfg.get("prompt"))
+    scoring_config(cfg, gc)
+    if model_cfg.adapter:
+        raise GRPOError("model.adapter: leave it null; the SFT adapter to refine is adapter=DIR")
+    if not cfg.get("data"):
+        raise GRPOError("data=FILE.jsonl: required (training scenes: scenes or demos records)")
+    adapter = None
+    if gc.init == "sft":
+        if not cfg.get("adapter"):
+            raise GRPOError("adapter=DIR: required (the SFT adapter folder; grpo.init=fresh "
+                            "starts from a new LoRA with grpo.reference=base)")
+        adapter = check_adapter_folder(cfg["adapter"])
+    elif cfg.get("adapter"):
+        raise GRPOError("adapter=...: grpo.init=fresh starts from a new LoRA; leave adapter null")
+    return Inputs(grpo=gc, rollout=rc, model=model_cfg, adapter=adapter,
+                  scenes=load_training_scenes(cfg["data"]))
+
+
+# ------------------------------------------------------------------------------------
+# the learner
+
+
+@dataclass
+class GRPOResult:
+    out: Path
+    adapter: Path | None
+    step: int
+    version: int
+    finished: bool
+    summary: dict
+    history: list[dict] = field(default_factory=list)
+
+
+class GRPOLearner:
+    """Base + trainable ``default`` adapter + frozen ``ref``, an optimizer, a rollout source.
+
+    ``learn(groups)`` is one GRPO update on given groups (tests drive it with their own
+    groups); ``step()`` is a whole step (prompts, rollout, learn, sync); ``run()`` the loop
+    with logging, checkpoints and the final adapter.
+    """
+
+    def __init__(self, cfg: Mapping[str, Any], *, source: Any = None, loaded: Any = None) -> None:
+        from accelerate import Accelerator
+        from accelerate.state import AcceleratorState
+
+        from trainer.models import load_model, resolve_device
+        from trainer.prompts import PromptBuilder
+        from trainer.sft import LRSchedule, resolve_mixed_precision
+
+        self.cfg = cfg = _plain(cfg)
+        inputs = check_inputs(cfg)
+        self.gc = gc = inputs.grpo
+        self.rc = inputs.rollout
+        model_cfg = inputs.model
+        self.sft_adapter = inputs.adapter
+        self.scenes = inputs.scenes
+        if gc.threads:
+            torch.set_num_threads(gc.threads)
+        self.out = Path(str(cfg.get("out") or "runs/grpo"))
+        self.prompts = PromptBuilder(cfg.get("prompt"))
+        self.scoring = scoring_config(cfg, gc)
+
+        device = resolve_device(model_cfg.device)
+        if gc.mixed_precision == "fp16" and device.type != "cuda":
+            raise GRPOError("grpo.mixed_precision=fp16: only on a GPU (use bf16 on the CPU)")
+        # The learner may be built several times in one process (tests, sweeps): keep the
+        # process-level state (device, process group), drop the rest.
+        AcceleratorState._reset_state(reset_partial_state=False)
+        self.accelerator = Accelerator(cpu=device.type == "cpu",
+                                       mixed_precision=resolve_mixed_precision(gc.mixed_precision, device))
+        if self.accelerator.num_processes > 1:
+            raise GRPOError("the GRPO learner runs in one process (one GPU or the CPU); "
+                            "launch it without accelerate launch")
+        self.device = self.accelerator.device
+        ckpt.seed_everything(gc.seed)
+
+        if loaded is None:
+            loaded = load_model(replace(model_cfg, device=str(self.device)))
+        self.tokenizer = loaded.tokenizer
+        self.model_cfg = replace(model_cfg, device=str(self.device))
+        base = loaded.model
+        base.requires_grad_(False)
+        if gc.gradient_checkpointing:
+            if hasattr(base, "activation_checkpointing_enable"):  # transformers >= 5.x
+                base.activation_checkpointing_enable(activation_checkpointing_kwargs={"use_reentrant": False})
+            else:
+                base.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+            base.config.use_cache = False
+        self.peft = self._wrap(base)
+        self.params = [p for p in self.peft.parameters() if p.requires_grad]
+        self._trainable = {id(p) for p in self.params}
+        if not self.params or any(".default." not in n for n, p in self.peft.named_parameters()
+                                  if p.requires_grad):
+            raise RuntimeError("GRPO: only the default adapter's LoRA weights may require grad")
+        _freeze_dropout(self.peft)
+        self.optimizer = torch.optim.AdamW(self.params, lr=gc.lr, betas=tuple(gc.betas),
+                                           weight_decay=gc.weight_decay)
+        total = gc.optimizer_steps
+        warmup = round(gc.warmup_ratio * total) if gc.warmup_ratio > 0 else gc.warmup_steps
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, LRSchedule(gc.schedule, warmup, total))
+        self.model, self.optimizer = self.accelerator.prepare(self.peft, self.optimizer)
+        self.step_index = 0
+        self.version = 0
+        self.source = source
+        self._own_source = source is None
+        self.last_groups: list[RolloutGroup] = []
+        # True while the trainable adapter is bitwise the reference (an SFT start with
+        # reference=sft, before the first update; a fresh LoRA with B = 0 and reference=base).
+        self._at_reference = gc.reference == "sft" or gc.init == "fresh"
+
+    # -- model ---------------------------------------------------------------------
+
+    def _wrap(self, base: Any) -> Any:
+        from peft import PeftModel
+
+        gc = self.gc
+        if gc.init == "fresh":
+            from trainer.sft import SFTConfig, add_lora
+
+            peft = add_lora(base, SFTConfig(lora_r=gc.lora_r, lora_alpha=gc.lora_alpha, lora_dropout=0.0,
+                                            target_modules=tuple(gc.target_modules), seed=gc.seed))
+        else:
+            peft = PeftModel.from_pretrained(base, str(self.sft_adapter), adapter_name="default",
+                                             is_trainable=True)
+            if gc.reference == "sft":
+                peft.load_adapter(str(self.sft_adapter), adapter_name="ref", is_trainable=False)
+            peft.set_adapter("default")
+        return peft
+
+    def _restore_trainable(self) -> None:
+        """After an adapter switch: exactly the default adapter's LoRA weights train, and
+        every dropout is off again (peft's set_adapter puts the adapter's dropout back in
+        train mode)."""
+        for p in self.peft.parameters():
+            p.requires_grad_(id(p) in self._trainable)
+        _freeze_dropout(self.peft)
+
+    def reference_logprobs(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """Log-probs under the frozen reference (SFT adapter, or the base with the adapter off)."""
+        with torch.no_grad():
+            if self.gc.reference == "base":
+                with self.peft.disable_adapter(), self.accelerator.autocast():
+                    return completion_logprobs(self.model, batch, self.gc.temperature)[0].detach()
+            self.peft.set_adapter("ref", inference_mode=True)
+            try:
+                with self.accelerator.autocast():
+                    return completion_logprobs(self.model, batch, self.gc.temperature)[0].detach()
+            finally:
+                self.peft.set_adapter("default")
+                self._restore_trainable()
+
+    def policy_logprobs(self, rows: Sequence[Row]) -> list[list[float]]:
+        """Current policy's per-token log-probs of ``rows`` (no grad; tests and checks)."""
+        out = []
+        with torch.no_grad():
+            for k in range(0, len(rows), self.gc.micro_batch):
+                chunk = rows[k:k + self.gc.micro_batch]
+                batch = collate_rows(chunk, self.tokenizer.pad_token_id, self.device)
+                with self.accelerator.autocast():
+                    logp, _ = completion_logprobs(self.model, batch, self.gc.temperature)
+                out += [logp[i, :len(r.completion_ids)].tolist() for i, r in enumerate(chunk)]
+        return out
+
+    def weights(self) -> AdapterWeights:
+        return lora_weights(self.peft, self.version)
+
+    # -- rollout source --------------------------------------------------------------
+
+    def worker_spec(self) -> Any:
+        """What every rollout worker rebuilds its model, sampler and scorer from.
+
+        The in-process worker (``rollout.num_workers=0``) shares this process's device and
+        torch threads; Ray workers take ``device: auto`` (no GPU is requested for them, so
+        that is their CPU) and ``rollout.threads``.
+        """
+        from rollout_workers.worker import WorkerSpec
+
+        gc, rc = self.gc, self.rc
+        model = asdict(self.model_cfg)
+        model["adapter"] = str(self.sft_adapter) if self.sft_adapter is not None else None
+        local = rc.num_workers == 0
+        model["device"] = str(self.device) if local else "auto"
+        threads = (gc.threads or torch.get_num_threads()) if local else rc.threads
+        lora = {"lora_r": gc.lora_r, "lora_alpha": gc.lora_alpha, "lora_dropout": 0.0,
+                "target_modules": list(gc.target_modules), "seed": gc.seed}
+        return WorkerSpec(model=model, lora=lora, temperature=gc.temperature, top_p=gc.top_p,
+                          top_k=gc.top_k, max_new_tokens=gc.max_new_tokens, prefill=rc.prefill,
+                          batch_size=rc.batch_size, scoring=self.scoring, threads=threads,
+                          reward_fn=rc.reward_fn, compile_cache=self.compile_cache())
+
+    def compile_cache(self) -> str | None:
+        """``runtime.compile_cache`` of the command, for the workers' scorers (None: off)."""
+        runtime = self.cfg.get("runtime") or {}
+        return runtime.get("compile_cache", "auto") if hasattr(runtime, "get") else "auto"
+
+    def open_source(self) -> Any:
+        """The rollout source the ``rollout`` and ``ray`` groups describe (unless given)."""
+        if self.source is None:
+            from rollout_workers.pool import make_rollout_pool
+
+            self.source = make_rollout_pool(self.worker_spec(), self.rc.num_workers,
+                                            self.rc.cpus_per_worker, self.cfg.get("ray"),
+                                            max_restarts=self.rc.max_restarts)
+        return self.source
+
+    def sync(self, *, check: bool = False) -> float:
+        """Send the current weights to every worker (the pool checks each worker's digest;
+        ``check`` asks every worker again here); seconds."""
+        t0 = time.perf_counter()
+        weights = self.weights()
+        self.source.sync(weights)
+        if check:
+            expected = (self.version, weights.digest)
+            bad = [tuple(d) for d in self.source.digests() if tuple(d) != expected]
+            if bad:
+                raise RuntimeError(f"GRPO sync: workers report {bad}, the learner has {expected}")
+        return time.perf_counter() - t0
+
+    def close(self) -> None:
+        if self.source is not None and self._own_source:
+            self.source.close()
+            self.source = None
+
+    # -- one step --------------------------------------------------------------------
+
+    def tasks(self, step: int) -> list[RolloutTask]:
+        idx = step_scene_indices(len(self.scenes), self.gc.prompts_per_step, self.gc.seed, step)
+        out = []
+        for k, i in enumerate(idx):
+            scene = self.scenes[i]
+            out.append(RolloutTask(index=k, scene=scene.model_dump(mode="json"),
+                                   messages=self.prompts.messages(scene),
+                                   expected_rows=self.prompts.expected_rows(scene)))
+        return out
+
+    def max_completion_length(self, tasks: Sequence[RolloutTask]) -> int:
+        from trainer.models import max_new_tokens_for
+
+        gen = {"max_new_tokens": self.gc.max_new_tokens}
+        return max(max_new_tokens_for(self.tokenizer, t.expected_rows, gen) for t in tasks)
+
+    def learn(self, groups: Sequence[RolloutGroup], max_completion_length: int | None = None) -> dict[str, float]:
+        """One GRPO update (``num_iterations`` optimizer steps) on ``groups``; metrics."""
+        gc = self.gc
+        lag = check_versions(groups, self.version, gc.max_version_lag)
+        t0 = time.perf_counter()
+        rewards = torch.tensor([list(g.rewards) for g in groups], dtype=torch.float64)
+        adv = group_advantages(rewards, gc.scale_rewards, gc.adv_eps, gc.zero_std_groups)
+        rows = batch_rows(groups, adv, mask_truncated=gc.mask_truncated_completions)
+        metrics: dict[str, float] = {"groups_kept": int(adv.keep.sum()), "version_lag": lag}
+        # Nothing to learn: every group dropped, or every advantage 0 while the KL term has
+        # no gradient either (beta 0, or the policy still IS the reference: the k3 KL's
+        # gradient vanishes there). The adapter and its version stay; no sync follows.
+        no_signal = all(r.advantage == 0.0 for r in rows) and (gc.beta_kl == 0 or self._at_reference)
+        if not rows or no_signal:
+            metrics.update({"loss": 0.0, "kl": 0.0 if self._at_reference else float("nan"),
+                            "entropy": float("nan"),
+                            "clip_ratio/low_mean": 0.0, "clip_ratio/high_mean": 0.0,
+                            "ratio/mean": float("nan"), "grad_norm": 0.0,
+                            "lr": self.optimizer.param_groups[0]["lr"], "time/learn": 0.0,
+                            "updated": 0})
+            return metrics
+        pad = self.tokenizer.pad_token_id
+        micro = [rows[k:k + gc.micro_batch] for k in range(0, len(rows), gc.micro_batch)]
+        batches = [collate_rows(m, pad, self.device) for m in micro]
+        refs = [self.reference_logprobs(b) for b in batches]
+        total_rows = len(rows)
+        total_tokens = float(sum(len(r.completion_ids) for r in rows))
+        max_len = max_completion_length or max(len(r.completion_ids) for r in rows)
+        sums = Counter()
+        lr = self.optimizer.param_groups[0]["lr"]
+        grad_norm = 0.0
+        for it in range(gc.num_iterations):
+            for batch, ref in zip(batches, refs, strict=True):
+                mask = batch["completion_mask"]
+                tokens = float(mask.sum())
+                with self.accelerator.autocast():
+                    logp, entropy = completion_logprobs(self.model, batch, gc.temperature,
+                                                        with_entropy=it == 0)
+                out = policy_loss(logp, batch["old_logprobs"], batch["advantages"], mask,
+                                  ref_logp=ref, beta=gc.beta_kl, epsilon=gc.epsilon,
+                                  epsilon_high=gc.epsilon_high, loss_type=gc.loss_type,
+                                  max_completion_length=max_len)
+                w = _micro_weight(gc.loss_type, len(mask), tokens, total_rows, total_tokens)
+                self.accelerator.backward(out.loss * w)
+                sums["loss"] += float(out.loss.detach()) * w / gc.num_iterations
+                sums["clip_low"] += out.clip_low * tokens / (total_tokens * gc.num_iterations)
+                sums["clip_high"] += out.clip_high * tokens / (total_tokens * gc.num_iterations)
+                if it == 0:
+                    with torch.no_grad():
+                        d = logp.detach()
+                        sums["kl"] += float((k3_kl(d, ref) * mask).sum())
+                        sums["entropy"] += float((entropy * mask).sum())
+                        sums["ratio"] += float((torch.exp(d - batch["old_logprobs"]) * mask).sum())
+            lr = self.optimizer.param_groups[0]["lr"]
+            if gc.max_grad_norm > 0:
+                grad_norm = float(self.accelerator.clip_grad_norm_(self.params, gc.max_grad_norm))
+            else:
+                grad_norm = float(torch.norm(torch.stack([p.grad.detach().norm() for p in self.params
+                                                          if p.grad is not None])))
+            self.optimizer.step()
+            self.scheduler.step()
+            self.optimizer.zero_grad(set_to_none=True)
+        self.version += 1
+        self._at_reference = False
+        metrics.update({"loss": sums["loss"], "kl": sums["kl"] / total_tokens,
+                        "entropy": sums["entropy"] / total_tokens,
+                        "clip_ratio/low_mean": sums["clip_low"], "clip_ratio/high_mean": sums["clip_high"],
+                        "ratio/mean": sums["ratio"] / total_tokens, "grad_norm": grad_norm, "lr": lr,
+                        "time/learn": time.perf_counter() - t0, "updated": 1})
+        return metrics
+
+    def step(self) -> dict[str, float]:
+        """Prompts -> rollout -> learn -> sync, for step ``self.step_index``."""
+        t0 = time.perf_counter()
+        tasks = self.tasks(self.step_index)
+        groups = self.source.rollout(tasks, self.gc.group_size, seed=rollout_seed(self.gc.seed, self.step_index))
+        groups = sorted(groups, key=lambda g: g.index)
+        if [g.index for g in groups] != [t.index for t in tasks]:
+            raise RuntimeError(f"rollout returned groups {[g.index for g in groups]} for tasks "
+                               f"{[t.index for t in tasks]}")
+        t_roll = time.perf_counter() - t0
+        self.last_groups = groups
+        metrics = group_metrics(groups)
+        metrics["time/rollout"] = t_roll
+        metrics.update(self.learn(groups, self.max_completion_length(tasks)))
+        metrics["time/sync"] = self.sync() if metrics.pop("updated") else 0.0
+        self.step_index += 1
+        metrics["version"] = self.version
+        metrics["time/step"] = time.perf_counter() - t0
+        return metrics
+
+    # -- checkpoints -----------------------------------------------------------------
+
+    def save_checkpoint(self) -> Path:
+        weights = {n: p.detach().clone() for n, p in self.peft.named_parameters() if p.requires_grad}
+        return ckpt.save(self.out / "checkpoints", self.step_index, weights=weights,
+                         optimizer=self.optimizer, scheduler=self.scheduler,
+                         state={"version": self.version, "at_reference": self._at_reference,
+                                "total_steps": self.gc.steps,
+                                "grpo": asdict(self.gc)}, keep=self.gc.checkpoint_keep)
+
+    def resume(self) -> Path | None:
+        last = ckpt.latest(self.out / "checkpoints")
+        if last is None:
+            return None
+        weights, state = ckpt.load(last, optimizer=self.optimizer, scheduler=self.scheduler)
+        params = {n: p for n, p in self.peft.named_parameters() if p.requires_grad}
+        if set(weights) != set(params):
+            raise GRPOError(f"resume: the checkpoint {last} holds other LoRA weights than this run's "
+                            "adapter (another adapter= or model?)")
+        with torch.no_grad():
+            for name, value in weights.items():
+                params[name].copy_(value.to(params[name].device, params[name].dtype))
+        self.step_index, self.version = int(state["step"]), int(state["version"])
+        self._at_reference = bool(state.get("at_reference", self.version == 0))
+        return last
+
+    def _log_completions(self, step: int) -> None:
+        """The first ``log_completions`` groups of the step, text and verdict per answer
+        (``completions.jsonl``: what the policy writes, TRL's completions table)."""
+        if not self.gc.log_completions:
+            return
+        with (self.out / "completions.jsonl").open("a") as handle:
+            for g in self.last_groups[:self.gc.log_completions]:
+                for text, reward, score, done in zip(g.texts, g.rewards, g.scores, g.finished, strict=True):
+                    handle.write(json.dumps({"step": step, "scene_id": g.scene_id, "reward": reward,
+                                             "finished": done, "violation": score.get("violation"),
+                                             "parse_reason": score.get("parse_reason"), "text": text}) + "\n")
+
+    # -- the loop --------------------------------------------------------------------
+
+    def run(self, *, stop_after: int | None = None) -> GRPOResult:
+        """Train to ``grpo.steps`` (``stop_after``: stop, checkpointing, after that many
+        steps in this call: the tests' simulated kill)."""
+        from tqdm import tqdm
+
+        from trainer.train_log import TrainLog
+
+        gc, out = self.gc, self.out
+        out.mkdir(parents=True, exist_ok=True)
+        if self.cfg.get("resume"):
+            last = self.resume()
+            if last is not None:
+                print(f"grpo: resumed from {last} (step {self.step_index}, version {self.version})")
+        (out / "config.json").write_text(json.dumps(self.cfg, indent=1, default=str) + "\n")
+        log = TrainLog(out, LOG_COLUMNS, resume_step=self.step_index if self.cfg.get("resume") else None)
+        history = _read_history(out / "history.jsonl", self.step_index)
+        _truncate_jsonl(out / "completions.jsonl", self.step_index)
+        show = gc.progress if gc.progress != "auto" else sys.stderr.isatty()
+        bar = tqdm(total=gc.steps, initial=self.step_index, desc="grpo", unit="step", disable=not show)
+        started = time.perf_counter()
+        done_here = 0
+        finished = True
+        try:
+            self.open_source()
+            self.sync(check=True)  # the workers hold the version the learner starts (or resumes) from
+            while self.step_index < gc.steps:
+                metrics = self.step()
+                done_here += 1
+                step = self.step_index
+                row = {"step": step, **{k: _num(v) for k, v in metrics.items()}}
+                history.append(row)
+                with (out / "history.jsonl").open("a") as handle:
+                    handle.write(json.dumps(row) + "\n")
+                self._log_completions(step)
+                if step % gc.log_every == 0 or step == gc.steps:
+                    log.log(step, metrics)
+                bar.update(1)
+                bar.set_postfix(reward=f"{metrics['reward']:.3f}", kl=f"{metrics['kl']:.4f}")
+                stopping = stop_after is not None and done_here >= stop_after and step < gc.steps
+                if step == gc.steps or stopping or (gc.checkpoint_every and step % gc.checkpoint_every == 0):
+                    self.save_checkpoint()
+                if stopping:
+                    finished = False
+                    break
+        finally:
+            bar.close()
+            log.close()
+            self.close()
+        adapter = None
+        if finished:
+            adapter = out / "adapter"
+            self.peft.save_pretrained(str(adapter), selected_adapters=["default"], safe_serialization=True)
+        summary = run_summary(history, gc, finished=finished, step=self.step_index, version=self.version,
+                              seconds=time.perf_counter() - started, adapter=adapter)
+        (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+        return GRPOResult(out=out, adapter=adapter, step=self.step_index, version=self.version,
+                          finished=finished, summary=summary, history=history)
+
+
+def _num(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _read_history(path: Path, upto: int) -> list[dict]:
+    """Rows of ``history.jsonl`` up to step ``upto`` (a resumed run rewrites the rest)."""
+    rows = []
+    if upto and path.is_file():
+        rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        rows = [r for r in rows if r["step"] <= upto]
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return rows
+
+
+def _truncate_jsonl(path: Path, upto: int) -> None:
+    """Keep the records of steps <= ``upto`` (a resumed run writes the later ones again)."""
+    if not path.is_file():
+        return
+    keep = [line for line in path.read_text().splitlines() if line.strip() and upto
+            and json.loads(line)["step"] <= upto]
+    path.write_text("".join(line + "\n" for line in keep))
+
+
+def run_summary(history: Sequence[Mapping[str, Any]], gc: GRPOConfig, **extra: Any) -> dict:
+    """Final reward / success / kl (mean over the last ``summary_steps`` steps), first reward."""
+    last = list(history)[-gc.summary_steps:]
+
+    def mean(key: str, rows: Sequence[Mapping[str, Any]]) -> float | None:
+        vals = [r[key] for r in rows if r.get(key) is not None]
+        return float(np.mean(vals)) if vals else None
+
+    status = "finished" if extra.get("finished", True) else "stopped"
+    return {"status": status, "reward": mean("reward", last), "success_rate": mean("success_rate", last),
+            "parse_rate": mean("parse_rate", last), "kl": mean("kl", last),
+            "reward_first": mean("reward", list(history)[:1]), "steps_logged": len(history),
+            "summary_steps": len(last),
+            "alpha": gc.alpha, "beta_kl": gc.beta_kl, "group_size": gc.group_size,
+            **{k: (str(v) if isinstance(v, Path) else v) for k, v in extra.items()}}
+
+
+def train(cfg: Mapping[str, Any], *, source: Any = None, loaded: Any = None,
+          stop_after: int | None = None) -> GRPOResult:
+    """Run GRPO as the composed ``grpo_cmd`` config says (data, adapter, out, resume, grpo, ...).
+
+    ``source`` overrides the rollout source built from the ``rollout`` / ``ray`` groups
+    (tests); ``loaded`` is a preloaded base model (a LoadedModel without adapter).
+    """
+    learner = GRPOLearner(cfg, source=source, loaded=loaded)
+    try:
+        return learner.run(stop_after=stop_after)
+    finally:
+        learner.close()
+
+
+__all__ = ["GRPOConfig", "GRPOError", "GRPOLearner", "GRPOResult", "RolloutConfig", "Row",
+           "batch_rows", "check_versions", "collate_rows", "completion_logprobs", "group_metrics",
+           "lora_weights", "rollout_seed", "run_summary", "step_scene_indices", "train"]
