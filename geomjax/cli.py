@@ -64,10 +64,8 @@ def expand_sweeps(overrides: Sequence[str]) -> list[list[str]]:
     axes = []
     for item in parsed:
         if item.is_sweep_override():
-            line = item.input_line or ""
-            prefix = line[: len(line) - len(line.lstrip("+~"))]
-            key = item.get_key_element()
-            axes.append([f"{prefix}{key}={value}" for value in item.sweep_string_iterator()])
+            key = item.get_key_element()  # already carries a +, ++ or ~ prefix
+            axes.append([f"{key}={value}" for value in item.sweep_string_iterator()])
         else:
             axes.append([item.input_line])
     return [list(run) for run in itertools.product(*axes)]
@@ -168,6 +166,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         overrides, show_cfg = _split_cfg_flag(overrides)
         multirun = any(o in ("-m", "--multirun") for o in overrides)
         overrides = [o for o in overrides if o not in ("-m", "--multirun")]
+        if multirun and not show_cfg:
+            # A command that sweeps through Hydra's own sweeper and launcher (one folder
+            # per run, a summary at the end) takes the sweep as it is.
+            native = getattr(resolve(name), "multirun", None)
+            if native is not None:
+                native(overrides)
+                return 0
         runs = expand_sweeps(overrides) if multirun else [overrides]
         if show_cfg:
             for run in runs:

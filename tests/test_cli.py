@@ -107,3 +107,11 @@ def test_user_mistakes_are_one_line_errors(argv, expected, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert expected in err and "Traceback" not in err
+
+
+def test_expand_sweeps_keeps_append_and_delete_prefixes_once():
+    from geomjax.cli import expand_sweeps
+
+    runs = expand_sweeps(["+d=7,8", "a=1,2", "++e=x"])
+    assert runs == [["+d=7", "a=1", "++e=x"], ["+d=7", "a=2", "++e=x"],
+                    ["+d=8", "a=1", "++e=x"], ["+d=8", "a=2", "++e=x"]]
