@@ -279,3 +279,67 @@ def test_real_smollm2_conversion_and_answer():
     assert 130e6 < sum(p.numel() for p in loaded.model.parameters()) < 140e6
     (c,), = generate_detailed(loaded, [_msgs("Say hello.")], {**GREEDY, "max_new_tokens": 4})
     assert 0 < c.n_tokens <= 4 and c.text.strip()
+
+
+# ------------------------------------------------------------------------------------
+# generation.exact_rows: structured decoding of the row count
+
+
+def _decode_with(processor, tok, width: int, prefix: list[int], scores_fn, steps: int) -> list[int]:
+    """A plain greedy loop over ``processor`` (no model): the ids it lets through."""
+    ids = list(prefix)
+    stops = set(models.stop_token_ids(tok))
+    for t in range(steps):
+        scores = processor(torch.tensor([ids]), scores_fn(t)[None, :].clone())[0]
+        nxt = int(scores.argmax())
+        ids.append(nxt)
+        if nxt in stops:
+            break
+    return ids[width:]
+
+
+@pytest.mark.parametrize("rows", [1, 3, 6])
+def test_exact_rows_ends_after_exactly_the_rows_and_never_writes_a_blank_line(tiny: LoadedModel, rows):
+    """Scores that love newlines, blank lines and stopping: the processor still yields the
+    header and exactly ``rows`` rows, then the end of turn (checked by the strict parser's
+    line count on the decoded text)."""
+    tok = tiny.tokenizer
+    vocab = len(tok)
+    newline = tok("\n", add_special_tokens=False).input_ids[-1]
+    double = tok("\n\n", add_special_tokens=False).input_ids
+    stop = models.stop_token_ids(tok)[0]
+    digit = tok("7", add_special_tokens=False).input_ids[-1]
+    gen = torch.Generator().manual_seed(rows)
+
+    def scores(t: int) -> torch.Tensor:
+        s = torch.randn(vocab, generator=gen)
+        s[stop] += 50.0 if t % 3 == 0 else 0.0  # wants to stop early
+        s[newline] += 40.0                       # wants a blank line after every line
+        s[double[-1]] += 45.0
+        s[digit] += 30.0
+        s[tok.convert_tokens_to_ids("<|im_start|>")] += 60.0 if t % 5 == 1 else 0.0  # another special
+        return s
+
+    prompt = tok("<|im_start|>assistant\n", add_special_tokens=False).input_ids
+    proc = models.ExactRows(tok, [rows], len(prompt))
+    out = _decode_with(proc, tok, len(prompt), prompt, scores, 200)
+    assert out[-1] == stop
+    text = tok.decode(out[:-1])
+    lines = text.split("\n")
+    assert text.endswith("\n") and lines[-1] == "" and len(lines) - 1 == rows + 1
+    assert all(line for line in lines[:-1])  # no blank line
+    assert not set(out[:-1]) & set(tok.all_special_ids)  # no special token inside the answer
+
+
+def test_exact_rows_counts_the_prefill_and_forces_the_stop(tiny: LoadedModel):
+    """Wired through generate: with the header prefilled and 0 rows expected, the only
+    allowed token is the end of turn; off (the default), the random model runs on."""
+    cfg = {**GREEDY, "exact_rows": True}
+    (c,), = generate_detailed(tiny, PROMPTS[:1], cfg, prefill="x,y,phi\n", expected_rows=0)
+    assert c.finished and c.n_tokens == 0 and c.text == "x,y,phi\n"
+    (d,), = generate_detailed(tiny, PROMPTS[:1], GREEDY, prefill="x,y,phi\n", expected_rows=0)
+    assert not d.finished
+
+
+def test_exact_rows_is_off_by_default():
+    assert models.GenerationConfig().exact_rows is False and GEN["exact_rows"] is False

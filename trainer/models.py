@@ -127,6 +127,7 @@ class GenerationConfig:
     margin_tokens: int = 16
     batch_size: int = 8
     prefill: str | None = None
+    exact_rows: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.max_new_tokens, str) and self.max_new_tokens != "auto":
@@ -540,6 +541,76 @@ def _generation_config(tokenizer: Any, gen_cfg: Mapping[str, Any] | None, max_ne
     return HFGenerationConfig(do_sample=False, **common)
 
 
+class ExactRows:
+    """A logits processor that makes an answer end after exactly its expected lines.
+
+    Structured decoding for a known output length (``generation.exact_rows``): the answer
+    must be the header plus ``rows`` lines, each ending in a newline. Until that many
+    newlines have been written every special token (the end of turn included) is masked,
+    as is any token that writes a blank line or more newlines than remain; once the last
+    row's newline is out, only the end-of-turn token is left. It fixes the row count, not the row's
+    content (a malformed row still fails the strict parser). Off by default: the Table-1
+    Parse metric measures what the model itself writes.
+    """
+
+    def __init__(self, tokenizer: Any, rows: Sequence[int], prompt_width: int,
+                 prefill: str = "") -> None:
+        self.newlines, self.starts_nl, self.ends_nl = newline_tables(tokenizer)
+        self.stops = stop_token_ids(tokenizer)
+        # while rows are pending no special token may appear (a model that wants to end
+        # early reaches for <|im_start|> as readily as for the end of turn)
+        self.specials = sorted(set(self.stops) | {int(i) for i in getattr(tokenizer, "all_special_ids", [])})
+        self.target = torch.tensor([int(r) + 1 for r in rows]) - prefill.count("\n")
+        self.line_open = bool(prefill) and not prefill.endswith("\n")  # prefill ends mid-line
+        self.width = int(prompt_width)
+
+    def __call__(self, input_ids: torch.Tensor, scores: torch.Tensor) -> torch.Tensor:
+        dev = scores.device
+        nl, ends = self.newlines.to(dev), self.ends_nl.to(dev)
+        new = input_ids[:, self.width:].clamp(max=len(nl) - 1)
+        if new.shape[1]:
+            written = nl[new].sum(dim=1)
+            at_line_start = ends[new[:, -1]]
+        else:
+            written = torch.zeros(len(input_ids), dtype=torch.long, device=dev)
+            at_line_start = torch.full((len(input_ids),), not self.line_open, device=dev)
+        left = (self.target.to(dev) - written)[:, None]  # newlines still to write
+        vocab = scores.shape[1]
+        per_token = torch.zeros(vocab, dtype=torch.long, device=dev)
+        per_token[:min(vocab, len(nl))] = nl[:vocab]
+        starts = torch.zeros(vocab, dtype=torch.bool, device=dev)
+        starts[:min(vocab, len(nl))] = self.starts_nl.to(dev)[:vocab]
+        too_many = (per_token[None, :] > left.clamp(min=0)) | (per_token[None, :] > 1)
+        blank = at_line_start[:, None] & starts[None, :]  # a newline right after one: a blank line
+        scores = scores.masked_fill(too_many | blank, float("-inf"))
+        stops = torch.tensor(self.stops, device=scores.device)
+        specials = torch.tensor([i for i in self.specials if i < vocab], device=scores.device)
+        done = (left <= 0).squeeze(1)
+        open_rows = (~done).nonzero().flatten()
+        if len(open_rows) and len(specials):
+            scores[open_rows[:, None], specials[None, :]] = float("-inf")
+        if bool(done.any()):
+            forced = torch.full_like(scores[done], float("-inf"))
+            forced[:, stops[0]] = 0.0
+            scores[done] = forced
+        return scores
+
+
+_NEWLINE_TABLES: dict[int, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+
+
+def newline_tables(tokenizer: Any) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per vocabulary token: newlines it writes, whether it starts / ends with one (cached)."""
+    key = id(tokenizer)
+    if key not in _NEWLINE_TABLES:
+        texts = tokenizer.batch_decode([[i] for i in range(len(tokenizer))], skip_special_tokens=False,
+                                       clean_up_tokenization_spaces=False)
+        _NEWLINE_TABLES[key] = (torch.tensor([t.count("\n") for t in texts], dtype=torch.long),
+                                torch.tensor([t.startswith("\n") for t in texts]),
+                                torch.tensor([t.endswith("\n") for t in texts]))
+    return _NEWLINE_TABLES[key]
+
+
 def generate_detailed(loaded: LoadedModel, prompts: Sequence[Sequence[Mapping[str, str]]],
                       gen_cfg: Mapping[str, Any] | None = None, n_samples: int = 1, *,
                       expected_rows: int | Sequence[int] | None = None,
@@ -591,9 +662,16 @@ def generate_detailed(loaded: LoadedModel, prompts: Sequence[Sequence[Mapping[st
         attention = torch.tensor([[0] * (width - len(s)) + [1] * len(s) for s in seqs],
                                  device=loaded.device)
         devices = [loaded.device] if loaded.device.type == "cuda" else []
+        extra = {}
+        if gen_cfg.exact_rows and expected_rows is not None:
+            from transformers import LogitsProcessorList
+
+            extra["logits_processor"] = LogitsProcessorList([ExactRows(
+                tok, [rows[i] for i in chunk for _ in range(n_samples)], width, prefill)])
         with torch.random.fork_rng(devices=devices), torch.inference_mode():
             torch.manual_seed(seed * 1_000_003 + b)
-            out = model.generate(input_ids=input_ids, attention_mask=attention, generation_config=gcfg)
+            out = model.generate(input_ids=input_ids, attention_mask=attention, generation_config=gcfg,
+                                 **extra)
         new = out[:, width:].tolist()
         for row, i in enumerate(chunk):
             results[i] = [_completion(tok, new[row * n_samples + j], stops, prefill)

@@ -11,3 +11,4 @@ tokens_per_row: null      # null: measured on the tokenizer with a row like -12.
 margin_tokens: 16         # slack on top of the auto budget (end of turn, a stray digit)
 batch_size: 8             # sequences per generate call (prompts x samples); lower it if memory is short
 prefill: null             # text put at the start of the answer (e.g. "x,y,phi\n"); part of the returned text
+exact_rows: false         # true: structured decoding of the row count (header + exactly K x openings rows, then end of turn); off: Parse measures the model
