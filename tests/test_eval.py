@@ -162,3 +162,17 @@ def test_straight_waypoints_are_on_the_line(scene_file):
     d = np.asarray(s.goal[:2]) - np.asarray(s.start[:2])
     rel = w[:, :2] - np.asarray(s.start[:2])
     assert np.allclose(rel[:, 0] * d[1] - rel[:, 1] * d[0], 0, atol=1e-9)
+
+
+def test_eval_sets_torch_threads_explicitly():
+    import torch
+
+    from trainer.eval_cmd import set_threads
+
+    before = torch.get_num_threads()
+    try:
+        assert set_threads(1) == 1 and torch.get_num_threads() == 1
+        every = set_threads(0)
+        assert every >= 1 and torch.get_num_threads() == every
+    finally:
+        torch.set_num_threads(before)

@@ -15,6 +15,22 @@ from geomjax.compose import compose_command
 from geomjax.errors import UsageError
 
 
+def set_threads(threads: int) -> int:
+    """Set torch's CPU threads explicitly (0: every core) and return the count set.
+
+    Always set, never left to torch's default: two model processes that each take every
+    core run 10-20x slower on a small machine (STACK.md).
+    """
+    import os
+
+    import torch
+
+    count = int(threads) or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                             else os.cpu_count() or 1)
+    torch.set_num_threads(count)
+    return count
+
+
 def cmd_eval(overrides: Sequence[str]) -> None:
     """Evaluate a policy: policy=... scenes=FILE.jsonl out=DIR [eval.*, model.*, ...]."""
     from omegaconf import OmegaConf
@@ -27,6 +43,7 @@ def cmd_eval(overrides: Sequence[str]) -> None:
     if cfg.scenes is None:
         raise UsageError("missing required setting: scenes=FILE.jsonl")
     settings = EvalSettings.from_cfg(cfg.eval)
+    set_threads(settings.threads)
     try:
         scorer = scorer_from_cfg(cfg, tolerant_parse=settings.tolerant_parse)
     except ValueError as err:

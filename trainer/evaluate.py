@@ -49,8 +49,11 @@ class EvalSettings:
     limit: int | None = None
     tolerant_parse: bool = False
     label: str | None = None
+    threads: int = 0
 
     def __post_init__(self) -> None:
+        if self.threads < 0:
+            raise ValueError(f"eval.threads={self.threads}: must be >= 0 (0: every core)")
         if self.batch_size < 1:
             raise ValueError(f"eval.batch_size={self.batch_size}: must be >= 1")
         for name in ("retries", "figures"):
