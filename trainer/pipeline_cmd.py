@@ -40,6 +40,7 @@ def reward_curve(log_csv: Path, figure: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     with log_csv.open() as handle:
         rows = list(csv.DictReader(handle))
@@ -53,6 +54,7 @@ def reward_curve(log_csv: Path, figure: Path) -> None:
     if "parse_rate" in rows[0]:
         ax.plot(step, [float(r["parse_rate"]) for r in rows], marker="s", label="parse rate")
     ax.set_xlabel("GRPO step")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_ylim(bottom=0)
     ax.legend()
     fig.tight_layout()
