@@ -1,0 +1,61 @@
+"""Collect SFT / GRPO learning rows from evaluation folders into bench/results/sft_learning.json.
+
+The learning runs are long (minutes each on 2 cores) and were run one by one
+(``narrowpass sft ... prompt=compact`` then ``narrowpass eval policy=llm ...``); this script
+only gathers what their ``metrics.json`` say, with each run's recipe from its
+``config.json``, so the figures in the issue notes come from files, not from memory::
+
+    python bench/sft_learning.py --eval /tmp/s10/eval --runs /tmp/s10/runs \\
+        --labels c48e3,c16e12,c24e8,fd24e8,c24e8-exact,base-exact
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+from pathlib import Path
+
+RECIPE_KEYS = ("limit", "epochs", "lr", "grad_accum", "failure_notes", "notes_max_prompts")
+
+
+def _recipe(runs: Path, label: str) -> dict | None:
+    """The SFT recipe of the run behind ``label`` (a ``-exact`` label reuses its adapter)."""
+    for name in (label, label.removesuffix("-exact")):
+        config = runs / name / "config.json"
+        if config.is_file():
+            cfg = json.loads(config.read_text())
+            sft = cfg.get("sft") or {}
+            prompt = (cfg.get("prompt") or {}).get("template")
+            return {"run": name, "prompt": prompt, **{k: sft.get(k) for k in RECIPE_KEYS}}
+    return None
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--eval", required=True, help="the eval out= folder holding one folder per label")
+    parser.add_argument("--runs", required=True, help="the folder holding the sft runs")
+    parser.add_argument("--labels", required=True, help="comma list of eval labels")
+    parser.add_argument("--out", default="bench/results/sft_learning.json")
+    args = parser.parse_args(argv)
+    rows = []
+    for label in args.labels.split(","):
+        metrics = Path(args.eval) / label / "metrics.json"
+        if not metrics.is_file():
+            raise SystemExit(f"{metrics}: no such file (evaluate label {label} first)")
+        data = json.loads(metrics.read_text())
+        rows.append({"label": label, "recipe": _recipe(Path(args.runs), label),
+                     "by_split": data["by_split"]})
+    result = {"machine": {"platform": platform.platform(), "python": platform.python_version()},
+              "settings": vars(args), "rows": rows}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+    for row in rows:
+        s = row["by_split"].get("id") or row["by_split"]["all"]
+        print(f"{row['label']:>14}: n={s['n']} parse {s['parse_pct']:.0f}% success {s['success_pct']:.0f}% "
+              f"reward {s['reward_mean']:.3f}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
