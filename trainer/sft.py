@@ -43,6 +43,7 @@ from trainer.sft_data import (
     collate,
     completion_loss_sum,
     load_demos,
+    structure_weights,
 )
 
 DEFAULT_TARGETS = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
@@ -82,6 +83,7 @@ class SFTConfig:
     mixed_precision: str = "auto"
     seed: int = 0
     threads: int = 2
+    structure_weight: float = 1.0
     failure_notes: bool = False
     notes_max_prompts: int | None = None
     notes_batch_size: int = 8
@@ -111,6 +113,7 @@ class SFTConfig:
             (self.mixed_precision in ("auto", "no", "bf16", "fp16"), "mixed_precision",
              "auto, no, bf16 or fp16"),
             (self.threads >= 0, "threads", "must be >= 0"),
+            (self.structure_weight > 0, "structure_weight", "must be > 0 (1: the plain loss)"),
             (self.notes_max_prompts is None or self.notes_max_prompts >= 1, "notes_max_prompts",
              "null or >= 1"),
             (self.notes_batch_size >= 1, "notes_batch_size", "must be >= 1"),
@@ -428,6 +431,7 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
     show = sc.progress if sc.progress != "auto" else sys.stderr.isatty()
     bar = tqdm(total=total, initial=step, desc="sft", unit="step", disable=not (show and main))
     pad = tokenizer.pad_token_id
+    token_weights = structure_weights(tokenizer, sc.structure_weight)
     unwrapped = accelerator.unwrap_model(model)
     gen_loaded = LoadedModel(model=unwrapped, tokenizer=tokenizer, device=device,
                              dtype=loaded.dtype, source=loaded.source, path=loaded.path)
@@ -463,7 +467,7 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
                     with accelerator.autocast():
                         logits = model(input_ids=inputs["input_ids"],
                                        attention_mask=inputs["attention_mask"]).logits
-                    nll, _ = completion_loss_sum(logits, inputs["labels"])
+                    nll, _ = completion_loss_sum(logits, inputs["labels"], token_weights)
                     accelerator.backward(nll / max(1, n_labels))
                 loss_sum += float(nll.detach())
             lr = optimizer.param_groups[0]["lr"]

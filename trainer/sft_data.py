@@ -141,18 +141,44 @@ def collate(examples: Sequence[Example], pad_id: int) -> dict[str, torch.Tensor]
             "labels": torch.tensor(labels)}
 
 
-def completion_loss_sum(logits: torch.Tensor, labels: torch.Tensor) -> tuple[torch.Tensor, int]:
+def completion_loss_sum(logits: torch.Tensor, labels: torch.Tensor,
+                        token_weights: torch.Tensor | None = None) -> tuple[torch.Tensor, int]:
     """Sum of next-token NLL over the labelled (completion) tokens, and their count.
 
     Token t is predicted from the logits at t - 1; labels -100 contribute nothing.
+    ``token_weights`` (one weight per vocabulary id, see :func:`structure_weights`) scales
+    each labelled token's NLL by the weight of its id; the count stays the token count.
     """
     shift_logits = logits[:, :-1, :].float()
     shift_labels = labels[:, 1:]
-    loss = torch.nn.functional.cross_entropy(
+    per_token = torch.nn.functional.cross_entropy(
         shift_logits.reshape(-1, shift_logits.size(-1)), shift_labels.reshape(-1),
-        ignore_index=IGNORE, reduction="sum")
-    return loss, int((shift_labels != IGNORE).sum())
+        ignore_index=IGNORE, reduction="none")
+    flat = shift_labels.reshape(-1)
+    if token_weights is not None:
+        weights = token_weights.to(per_token.device, per_token.dtype)[flat.clamp(min=0)]
+        per_token = per_token * torch.where(flat == IGNORE, torch.zeros_like(weights), weights)
+    return per_token.sum(), int((shift_labels != IGNORE).sum())
+
+
+def structure_weights(tokenizer, weight: float) -> torch.Tensor | None:
+    """Per-vocabulary loss weights: ``weight`` on tokens that end a line or the turn, else 1.
+
+    The row count is what a small model gets wrong (it writes the rows' shape but not how
+    many): the tokens that decide it are the newlines and the end of turn, a few percent
+    of the completion. None for weight 1 (the plain loss).
+    """
+    if weight == 1.0:
+        return None
+    from trainer.models import newline_tables, stop_token_ids
+
+    counts, _, _ = newline_tables(tokenizer)
+    table = torch.ones(len(counts), dtype=torch.float32)
+    table[counts > 0] = float(weight)
+    table[[i for i in stop_token_ids(tokenizer) if i < len(table)]] = float(weight)
+    return table
 
 
 __all__ = ["IGNORE", "Demo", "Example", "SFTDataError", "build_examples", "collate",
-           "completion_loss_sum", "completion_text", "load_demos", "tokenize_example"]
+           "completion_loss_sum", "completion_text", "load_demos", "structure_weights",
+           "tokenize_example"]
