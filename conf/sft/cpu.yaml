@@ -2,7 +2,8 @@
 # fewer demonstrations, more passes, a higher learning rate, a small note refresh.
 # Use with prompt=compact (about a quarter of the default prompt's tokens: ~4 s per step).
 # Measured on 50 held-out ID scenes, greedy, prompt=compact: 24 demos x 8 epochs (96 steps,
-# 432 s) parse 48% (exact_rows decoding: 96%); 48 x 3 parse 36%; 16 x 12 parse 36%.
+# 432 s) parse 48% (exact_rows decoding: 96%); 48 x 3 parse 36%; 16 x 12 parse 36%;
+# 24 x 8 with sft.structure_weight=5 parse 30% (so it stays 1).
 # The learning target (90% parse without structured decoding) is not reached at this scale.
 defaults:
   - default
