@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import fields
 from functools import cache
 
@@ -97,3 +97,12 @@ def config_from_mapping(cls, cfg: Mapping | None, group: str, error: type[Except
 def _describe(hint) -> str:
     text = str(hint).replace("typing.", "").replace("<class '", "").replace("'>", "")
     return {"bool": "true or false", "int": "an integer", "float": "a number"}.get(text, text)
+
+
+def check_fields(config, group: str, checks: Iterable[tuple[bool, str, str]],
+                 error: type[Exception] = ValueError) -> None:
+    """Raise ``error`` for the first failed ``(ok, field, what)`` check of a config dataclass,
+    naming the setting as the user writes it: ``group.field=value: what``."""
+    for ok, key, what in checks:
+        if not ok:
+            raise error(f"{group}.{key}={getattr(config, key)!r}: {what}")

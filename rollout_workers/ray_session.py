@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from geomjax.config import config_from_mapping
+from geomjax.config import check_fields, config_from_mapping
 from geomjax.errors import UserError
 
 MIN_OBJECT_STORE = 80 * 1024 * 1024  # Ray refuses less than 75 MiB
@@ -72,9 +72,7 @@ class RayConfig:
             (self.start_timeout_s > 0, "start_timeout_s", "must be > 0"),
             (bool(self.namespace), "namespace", "must not be empty"),
         ]
-        for ok, key, what in checks:
-            if not ok:
-                raise RayConfigError(f"ray.{key}={getattr(self, key)!r}: {what}")
+        check_fields(self, "ray", checks, RayConfigError)
 
     @classmethod
     def from_cfg(cls, cfg: Mapping[str, Any] | None) -> RayConfig:

@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from geomjax.config import check_fields
 from geomjax.errors import UserError
 from geomjax.scene import Scene, parse_scene
 from geomjax.scoring import ScoringConfig
@@ -136,9 +137,7 @@ class WorkerSpec:
             (self.reward_fn is None or ":" in self.reward_fn, "reward_fn",
              "a 'module:function' path, e.g. mypkg.rewards:toy"),
         ]
-        for ok, key, what in checks:
-            if not ok:
-                raise RolloutConfigError(f"rollout.{key}={getattr(self, key)!r}: {what}")
+        check_fields(self, "rollout", checks, RolloutConfigError)
         if not isinstance(self.scoring, ScoringConfig):
             raise RolloutConfigError(f"rollout.scoring: a geomjax.scoring.ScoringConfig, "
                                      f"not {type(self.scoring).__name__}")

@@ -214,8 +214,10 @@ def write_table(root: Path) -> Path:
     return table
 
 
-def load_eval_scenes(path: str | os.PathLike, limit: int | None) -> list[Scene]:
-    """Scenes of an evaluation file: scene lines, or demos records ``{"scene": ...}``."""
+def load_eval_scenes(path: str | os.PathLike, limit: int | None, *, key: str = "scenes",
+                     error: type[Exception] = UsageError) -> list[Scene]:
+    """Scenes of an evaluation (or training) file: scene lines, or demos records
+    ``{"scene": ...}``; ``key`` is the setting that named the file, for the errors."""
     from geomjax.scene import iter_scenes
 
     scenes = []
@@ -224,9 +226,9 @@ def load_eval_scenes(path: str | os.PathLike, limit: int | None) -> list[Scene]:
             break
         scenes.append(scene)
     if not scenes:
-        raise UsageError(f"scenes={path}: the file holds no scenes")
+        raise error(f"{key}={path}: the file holds no scenes")
     ids = [s.id for s in scenes]
     if len(set(ids)) != len(ids):
         dup = next(i for i in ids if ids.count(i) > 1)
-        raise UsageError(f"scenes={path}: scene id {dup!r} appears twice (ids key the records)")
+        raise error(f"{key}={path}: scene id {dup!r} appears twice (ids key the records)")
     return scenes

@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from geomjax.config import config_from_mapping
+from geomjax.config import check_fields, config_from_mapping
 from geomjax.errors import UserError
 from rollout_workers.types import AdapterWeights, RolloutGroup, RolloutTask
 from trainer import checkpoint as ckpt
@@ -165,9 +165,7 @@ class GRPOConfig:
             (self.summary_steps >= 1, "summary_steps", "must be >= 1"),
             (self.progress in (True, False, "auto"), "progress", "true, false or auto"),
         ]
-        for ok, key, what in checks:
-            if not ok:
-                raise GRPOError(f"grpo.{key}={getattr(self, key)!r}: {what}")
+        check_fields(self, "grpo", checks, GRPOError)
 
     @classmethod
     def from_cfg(cls, cfg: Mapping[str, Any] | None) -> GRPOConfig:
@@ -205,9 +203,7 @@ class RolloutConfig:
             (self.reward_fn is None or ":" in self.reward_fn, "reward_fn",
              "null or module:function"),
         ]
-        for ok, key, what in checks:
-            if not ok:
-                raise GRPOError(f"rollout.{key}={getattr(self, key)!r}: {what}")
+        check_fields(self, "rollout", checks, GRPOError)
 
     @classmethod
     def from_cfg(cls, cfg: Mapping[str, Any] | None) -> RolloutConfig:
@@ -379,19 +375,12 @@ def check_adapter_folder(path: str | Path, key: str = "adapter") -> Path:
 
 def load_training_scenes(path: str | Path) -> list[Any]:
     """Training scenes: scene lines or demos records ``{"scene": ...}`` (ids unique)."""
-    from geomjax.scene import iter_scenes
+    from trainer.evaluate import load_eval_scenes
 
     path = Path(str(path)).expanduser()
     if not path.is_file():
         raise GRPOError(f"data={path}: no such file (training scenes JSONL: scenes or demos records)")
-    scenes = list(iter_scenes(path))
-    if not scenes:
-        raise GRPOError(f"data={path}: the file holds no scenes")
-    ids = [s.id for s in scenes]
-    if len(set(ids)) != len(ids):
-        dup = next(i for i in ids if ids.count(i) > 1)
-        raise GRPOError(f"data={path}: scene id {dup!r} appears twice")
-    return scenes
+    return load_eval_scenes(path, None, key="data", error=GRPOError)
 
 
 def scoring_config(cfg: Mapping[str, Any], gc: GRPOConfig) -> Any:

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from geomjax.config import config_from_mapping
+from geomjax.config import check_fields, config_from_mapping
 from geomjax.errors import UserError
 from trainer import checkpoint as ckpt
 from trainer.sft_data import (
@@ -122,9 +122,7 @@ class SFTConfig:
             (self.log_every >= 1, "log_every", "must be >= 1"),
             (self.progress in (True, False, "auto"), "progress", "true, false or auto"),
         ]
-        for ok, key, what in checks:
-            if not ok:
-                raise SFTError(f"sft.{key}={getattr(self, key)!r}: {what}")
+        check_fields(self, "sft", checks, SFTError)
 
     @classmethod
     def from_cfg(cls, cfg: Mapping[str, Any] | None) -> SFTConfig:
