@@ -216,3 +216,27 @@ def test_compact_prompt_keeps_the_planning_facts_in_a_third_of_the_tokens(scenes
                       *(v for o in scene.openings for v in (*o.x, *o.y))):
             assert any(abs(value - n) <= 0.005 + 1e-9 for n in numbers), (scene.id, value)
         assert builder.answer(np.array([[1.234, -2.0, 0.5]])) == "x,y,phi\n1.23,-2,0.5\n"
+
+
+def test_answer_without_stripped_zeros_has_constant_tokens_per_row():
+    """prompt.answer_strip_zeros=false: every row (|x|, |y| < 10) is the same number of
+    SmolLM2 tokens, signs included, and the text still parses back to the waypoints."""
+    from transformers import AutoTokenizer
+
+    from trainer.models import smollm2_tokenizer_folder
+
+    tok = AutoTokenizer.from_pretrained(smollm2_tokenizer_folder())
+    fixed = PromptBuilder({**DEFAULT_CFG, "answer_decimals": 2, "answer_strip_zeros": False})
+    plain = PromptBuilder({**DEFAULT_CFG, "answer_decimals": 2})
+    rng = np.random.default_rng(3)
+    wp = np.column_stack([rng.uniform(0, 9.99, 40), rng.uniform(0, 9.99, 40), rng.uniform(-3.1, 3.1, 40)])
+    wp[:4, 2] = [0.0, -0.5, 1.0, -1.2]  # zeros and signs that strip_zeros would shorten
+    text = fixed.answer(wp)
+    assert "\n1.00" in text or ",1.00\n" in text or ",0.00\n" in text
+    lengths = {len(tok(line + "\n", add_special_tokens=False).input_ids) for line in text.splitlines()[1:]}
+    assert len(lengths) == 1, lengths
+    stripped = {len(tok(line + "\n", add_special_tokens=False).input_ids) for line in plain.answer(wp).splitlines()[1:]}
+    assert len(stripped) > 1  # the default form varies, which is what the option removes
+    res = parse_waypoints(text, len(wp))
+    assert res.ok
+    np.testing.assert_allclose(res.waypoints, wp, atol=0.005 + 1e-9)

@@ -171,18 +171,22 @@ def _parse(text: object, expected_rows: int | None, tolerant: bool,
     return ParseResult(ok=True, waypoints=np.asarray(rows, dtype=np.float64).reshape(-1, 3))
 
 
-def format_waypoints(waypoints: Sequence[Sequence[float]] | np.ndarray, decimals: int = 3) -> str:
+def format_waypoints(waypoints: Sequence[Sequence[float]] | np.ndarray, decimals: int = 3,
+                     strip_zeros: bool = True) -> str:
     """The canonical answer text for ``waypoints`` (n, 3): header, rows, trailing newline.
 
     Demonstrations used as SFT targets are written with this, so the model learns exactly
     the form the strict parser accepts; ``parse_waypoints`` inverts it up to rounding.
+    ``strip_zeros=False`` keeps trailing zeros: with the SmolLM2 tokenizer (one token per
+    digit, ``,-`` one token) every row with |x|, |y| < 10 is then the same number of
+    tokens, so where the answer ends is a position a small model can learn.
     """
     arr = np.asarray(waypoints, dtype=np.float64).reshape(-1, 3)
     if not np.isfinite(arr).all():
         raise ValueError("waypoints must be finite")
     lines = [HEADER]
     for row in arr:
-        lines.append(",".join(format_number(v, decimals) for v in row))
+        lines.append(",".join(format_number(v, decimals, strip_zeros) for v in row))
     return "\n".join(lines) + "\n"
 
 

@@ -48,6 +48,7 @@ class PromptConfig:
     decimals: int = 3
     strip_zeros: bool = True
     answer_decimals: int = 3
+    answer_strip_zeros: bool = True
     system: str | None = None
     notes: Mapping[str, str] | None = None
 
@@ -198,7 +199,7 @@ class PromptBuilder:
 
     def answer(self, waypoints) -> str:
         """A demonstration as the answer text the strict parser accepts (SFT target)."""
-        return format_waypoints(waypoints, self.cfg.answer_decimals)
+        return format_waypoints(waypoints, self.cfg.answer_decimals, self.cfg.answer_strip_zeros)
 
     def failure_note(self, verdict: Mapping[str, Any] | None = None, **kwargs: Any) -> str:
         """:func:`failure_note` with this config's note texts."""
