@@ -12,11 +12,13 @@ only gathers what their ``metrics.json`` say, with each run's recipe from its
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import platform
 from pathlib import Path
 
-RECIPE_KEYS = ("limit", "epochs", "lr", "grad_accum", "failure_notes", "notes_max_prompts")
+RECIPE_KEYS = ("limit", "epochs", "lr", "batch_size", "grad_accum", "threads", "gradient_checkpointing",
+               "seed", "failure_notes", "notes_max_prompts")
 
 
 def _recipe(runs: Path, label: str) -> dict | None:
@@ -26,8 +28,17 @@ def _recipe(runs: Path, label: str) -> dict | None:
         if config.is_file():
             cfg = json.loads(config.read_text())
             sft = cfg.get("sft") or {}
-            prompt = (cfg.get("prompt") or {}).get("template")
-            return {"run": name, "prompt": prompt, **{k: sft.get(k) for k in RECIPE_KEYS}}
+            prompt = cfg.get("prompt") or {}
+            recipe = {"run": name, "prompt": prompt.get("template"),
+                      "answer_strip_zeros": prompt.get("answer_strip_zeros", True),
+                      **{k: sft.get(k) for k in RECIPE_KEYS}}
+            log = runs / name / "log.csv"
+            if log.is_file():  # optimizer steps and their summed time (model load and note refreshes excluded)
+                with log.open() as handle:
+                    steps = list(csv.DictReader(handle))
+                recipe["steps"] = len(steps)
+                recipe["step_seconds"] = round(sum(float(r["seconds"]) for r in steps), 1)
+            return recipe
     return None
 
 

@@ -81,12 +81,14 @@ class SFTConfig:
     max_grad_norm: float = 1.0
     gradient_checkpointing: bool = False
     mixed_precision: str = "auto"
+    base_dtype: str | None = None
     seed: int = 0
     threads: int = 2
     structure_weight: float = 1.0
     failure_notes: bool = False
     notes_max_prompts: int | None = None
     notes_batch_size: int = 8
+    notes_autocast: bool | str = "auto"
     notes_final: bool = False
     checkpoint_every: int = 0
     checkpoint_keep: int = 2
@@ -112,11 +114,14 @@ class SFTConfig:
             (self.limit is None or self.limit >= 1, "limit", "null or >= 1"),
             (self.mixed_precision in ("auto", "no", "bf16", "fp16"), "mixed_precision",
              "auto, no, bf16 or fp16"),
+            (self.base_dtype in (None, "float32", "bfloat16", "float16"), "base_dtype",
+             "null (model.dtype), float32, bfloat16 or float16"),
             (self.threads >= 0, "threads", "must be >= 0"),
             (self.structure_weight > 0, "structure_weight", "must be > 0 (1: the plain loss)"),
             (self.notes_max_prompts is None or self.notes_max_prompts >= 1, "notes_max_prompts",
              "null or >= 1"),
             (self.notes_batch_size >= 1, "notes_batch_size", "must be >= 1"),
+            (self.notes_autocast in (True, False, "auto"), "notes_autocast", "true, false or auto"),
             (self.checkpoint_every >= 0 and self.checkpoint_keep >= 1, "checkpoint_every",
              "checkpoint_every >= 0 and checkpoint_keep >= 1"),
             (self.log_every >= 1, "log_every", "must be >= 1"),
@@ -356,6 +361,8 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
     model_cfg = ModelConfig.from_cfg(cfg.get("model"))
     if model_cfg.adapter:
         raise SFTError("model.adapter: SFT trains fresh adapters on the base model; leave it null")
+    if sc.base_dtype is not None:  # the frozen base's storage; the LoRA weights stay float32 (peft)
+        model_cfg = replace(model_cfg, dtype=sc.base_dtype)
 
     device_name = model_cfg.device
     from accelerate.state import AcceleratorState
@@ -431,6 +438,10 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
     pad = tokenizer.pad_token_id
     token_weights = structure_weights(tokenizer, sc.structure_weight)
     unwrapped = accelerator.unwrap_model(model)
+    # Generation under CPU bf16 autocast re-casts every fp32 weight at each decoded token:
+    # 1.8x slower than plain fp32 here (bench note in conf/sft/default.yaml), so on the CPU
+    # the notes come from the fp32 master weights themselves.
+    notes_autocast = sc.notes_autocast is True or (sc.notes_autocast == "auto" and device.type != "cpu")
     gen_loaded = LoadedModel(model=unwrapped, tokenizer=tokenizer, device=device,
                              dtype=loaded.dtype, source=loaded.source, path=loaded.path)
 
@@ -505,7 +516,8 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
             idx = refresh_indices(len(demos), sc.notes_max_prompts, sc.seed, epoch)
             mine = idx[rank::world]
             refresh = refresh_notes(gen_loaded, prompts, scorer, demos, notes, mine, cfg.get("generation"),
-                                    batch_size=sc.notes_batch_size, autocast=accelerator.autocast())
+                                    batch_size=sc.notes_batch_size,
+                                    autocast=accelerator.autocast() if notes_autocast else None)
             records = _gather(accelerator, refresh.records)
             for r in records:
                 notes[r["index"]] = r["note"]

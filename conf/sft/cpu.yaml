@@ -16,6 +16,7 @@ grad_accum: 1              # effective batch 2
 lr: 2.0e-3                 # high: few steps to learn the format (default prompt: 1e-3 x 4 epochs parsed 26%, 2e-3 x 5 epochs 42%)
 warmup_ratio: 0.05         # short warm-up
 lora_dropout: 0.0          # no dropout at this scale
+base_dtype: bfloat16       # frozen base stored in bf16: autocast no longer re-casts 135M weights each step (1.89 vs 2.19 s/step) and note generation is faster
 gradient_checkpointing: false  # compact sequences are ~330 tokens: memory is no issue, and recomputation costs ~30%
 notes_max_prompts: 4       # re-answer 4 training prompts per refresh (generation is the slow part on CPU)
 checkpoint_keep: 1         # one checkpoint on disk

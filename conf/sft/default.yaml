@@ -19,6 +19,7 @@ on_truncate: error         # a sequence longer than max_length: error (fail loud
 limit: null                # use only the first N demonstrations (null: all)
 max_grad_norm: 1.0         # gradient clipping by global norm (0: off)
 gradient_checkpointing: false  # recompute activations in backward (less memory, ~30% slower)
+base_dtype: null           # storage dtype of the frozen base weights: null (model.dtype) | float32 | bfloat16 | float16; LoRA weights stay float32
 mixed_precision: auto      # auto (bf16 on GPU and on a CPU with AMX, else no) | no | bf16 | fp16 (GPU only)
 seed: 0                    # seed of LoRA init, data order (a permutation per epoch), dropout
 threads: 2                 # torch CPU threads (torch.set_num_threads); 0: leave torch's default
@@ -26,6 +27,7 @@ structure_weight: 1.0      # loss weight of the tokens that end a line or the tu
 failure_notes: false       # true: failure-driven SFT (notes from the current model after each epoch); false: plain LoRA SFT
 notes_max_prompts: null    # re-answer at most this many training prompts per refresh (a seeded subset; null: all)
 notes_batch_size: 8        # sequences per generate call in the refresh
+notes_autocast: auto       # refresh generation under the training autocast: auto (GPU yes, CPU no: CPU bf16 autocast re-casts the fp32 weights every token, 22 s vs 12 s for 4 answers) | true | false
 notes_final: false         # also refresh after the last epoch (statistics of the final model; its notes train nothing)
 checkpoint_every: 0        # also checkpoint every N optimizer steps (0: at the end of each epoch only)
 checkpoint_keep: 2         # checkpoints kept (the newest)
