@@ -16,7 +16,7 @@ from omegaconf import OmegaConf
 from geomjax.compose import compose, conf_dir
 from trainer.models import chat_text, end_of_turn, generate, load_model
 from trainer.prompts import PromptBuilder
-from trainer.sft import SFTConfig, epoch_windows, refresh_notes, train
+from trainer.sft import SFTConfig, SFTError, epoch_windows, refresh_notes, train
 from trainer.sft_data import IGNORE, build_examples, collate, completion_loss_sum, load_demos
 
 torch.set_num_threads(1)
@@ -275,6 +275,51 @@ def test_bf16_and_checkpointing_smoke_and_max_steps(files, tmp_path):
     assert result.finished and result.step == 3
     assert result.summary["mixed_precision"] == "bf16"
     assert (result.adapter / "adapter_model.safetensors").is_file()
+
+
+def test_bf16_base_keeps_fp32_lora_and_notes_skip_cpu_autocast(files, tmp_path, monkeypatch):
+    """sft.base_dtype=bfloat16 (the sft=cpu preset): the frozen base is stored in bf16 and
+    stays bitwise unchanged, the LoRA weights are float32 and learn; on the CPU the note
+    refresh generates outside the training autocast (notes_autocast=auto), and inside it
+    when told (true)."""
+    from trainer import sft as sft_mod
+
+    seen = []
+    real = sft_mod.refresh_notes
+
+    def spy(*args, autocast=None, **kwargs):
+        seen.append(autocast is not None)
+        return real(*args, autocast=autocast, **kwargs)
+
+    monkeypatch.setattr(sft_mod, "refresh_notes", spy)
+    extra = ("sft.base_dtype=bfloat16", "sft.mixed_precision=bf16", "sft.epochs=2",
+             "sft.failure_notes=true", "sft.notes_max_prompts=1")
+    cfg = _cfg(files, tmp_path / "run", *extra)
+    base = load_model({**cfg["model"], "dtype": "bfloat16"})
+    before = {k: v.clone() for k, v in base.model.state_dict().items()}
+    result = train(cfg, loaded=base)
+    assert result.finished and seen == [False]
+    for name, value in base.model.state_dict().items():
+        if "lora_" in name:
+            assert value.dtype == torch.float32, name
+        else:
+            assert value.dtype == torch.bfloat16 and torch.equal(value, before[name.replace("base_layer.", "")]), name
+    from trainer import models
+
+    dtypes = []
+    real_load = models.load_model
+
+    def load_spy(model_cfg):
+        dtypes.append(model_cfg.dtype)
+        return real_load(model_cfg)
+
+    monkeypatch.setattr(models, "load_model", load_spy)
+    train(_cfg(files, tmp_path / "run2", *extra, "sft.notes_autocast=true"))
+    assert seen == [False, True] and dtypes == ["bfloat16"]
+    with pytest.raises(SFTError, match="sft.base_dtype"):
+        SFTConfig.from_cfg({"base_dtype": "int8"})
+    with pytest.raises(SFTError, match="sft.notes_autocast"):
+        SFTConfig.from_cfg({"notes_autocast": "maybe"})
 
 
 def test_cli_needs_data_and_rejects_bad_settings(files, tmp_path):
