@@ -15,7 +15,9 @@ other processes hits both alike.
 
 The refresh time is one failure-note refresh (``trainer.sft.refresh_notes``: batched
 greedy generation + the shared scorer) on ``--refresh`` training prompts with the base
-model under bf16 autocast, scaled to 100 prompts; the scorer's JIT warm-up is excluded.
+model, scaled to 100 prompts, three ways: fp32 weights under bf16 autocast, fp32 weights
+(what a CPU run does: ``sft.notes_autocast=auto``) and a bf16-stored base (``sft=cpu``);
+the scorer's JIT warm-up is excluded.
 """
 
 from __future__ import annotations
@@ -143,10 +145,21 @@ def refresh(data: str, n: int, threads: int) -> dict:
     t = time.perf_counter()
     scorer.score_text_groups([(d.scene, [d.answer]) for d in demos])  # JIT warm-up, untimed
     warm = time.perf_counter() - t
-    loaded = load_model(cfg["model"])
-    out = refresh_notes(loaded, prompts, scorer, demos, [None] * n, list(range(n)), cfg["generation"],
-                        batch_size=8, autocast=torch.autocast("cpu", dtype=torch.bfloat16))
-    return {**out.stats, "scorer_warmup_s": round(warm, 1), "autocast": "bf16"}
+    modes = {}
+    # fp32 weights under bf16 autocast (the refresh before sft.notes_autocast), fp32 weights
+    # without autocast (what sft.notes_autocast=auto does on the CPU), and the bf16-stored
+    # base of sft=cpu (sft.base_dtype=bfloat16) without autocast.
+    for mode, dtype, autocast in (("fp32_weights+bf16_autocast", "float32", True),
+                                  ("fp32_weights", "float32", False),
+                                  ("bf16_base", "bfloat16", False)):
+        loaded = load_model({**cfg["model"], "dtype": dtype})
+        ctx = torch.autocast("cpu", dtype=torch.bfloat16) if autocast else None
+        out = refresh_notes(loaded, prompts, scorer, demos, [None] * n, list(range(n)), cfg["generation"],
+                            batch_size=8, autocast=ctx)
+        modes[mode] = out.stats
+        del loaded
+    return {**modes["fp32_weights"], "scorer_warmup_s": round(warm, 1), "autocast": "none (fp32)",
+            "modes": modes}
 
 
 def learning(eval_dir: str, runs: list[str]) -> dict:

@@ -6,7 +6,7 @@ only gathers what their ``metrics.json`` say, with each run's recipe from its
 ``config.json``, so the figures in the issue notes come from files, not from memory::
 
     python bench/sft_learning.py --eval /tmp/s10/eval --runs /tmp/s10/runs \\
-        --labels c48e3,c16e12,c24e8,fd24e8,c24e8-exact,base-exact
+        --labels p60b,fd60b,p60e8,fd60e8,fd60n2,b60e8,... --wall p60b=484,fd60b=612,...
 """
 
 from __future__ import annotations
@@ -47,8 +47,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--eval", required=True, help="the eval out= folder holding one folder per label")
     parser.add_argument("--runs", required=True, help="the folder holding the sft runs")
     parser.add_argument("--labels", required=True, help="comma list of eval labels")
+    parser.add_argument("--wall", default="", help="label=seconds,...: training wall-clock times measured "
+                        "with /usr/bin/time while the run had the machine to itself")
     parser.add_argument("--out", default="bench/results/sft_learning.json")
     args = parser.parse_args(argv)
+    wall = {k: float(v) for k, v in (item.split("=") for item in args.wall.split(",") if item)}
     rows = []
     for label in args.labels.split(","):
         metrics = Path(args.eval) / label / "metrics.json"
@@ -57,6 +60,8 @@ def main(argv: list[str] | None = None) -> dict:
         data = json.loads(metrics.read_text())
         rows.append({"label": label, "recipe": _recipe(Path(args.runs), label),
                      "by_split": data["by_split"]})
+        if label in wall:
+            rows[-1]["train_wall_s_alone"] = wall[label]
     result = {"machine": {"platform": platform.platform(), "python": platform.python_version()},
               "settings": vars(args), "rows": rows}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
