@@ -438,9 +438,10 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
     pad = tokenizer.pad_token_id
     token_weights = structure_weights(tokenizer, sc.structure_weight)
     unwrapped = accelerator.unwrap_model(model)
-    # Generation under CPU bf16 autocast re-casts every fp32 weight at each decoded token:
-    # 1.8x slower than plain fp32 here (bench note in conf/sft/default.yaml), so on the CPU
-    # the notes come from the fp32 master weights themselves.
+    # Generation under CPU bf16 autocast re-casts the fp32 weights at every decoded token:
+    # with the LoRA model on 2 threads it was 1.8x slower than plain fp32 (22 s vs 12 s for
+    # 4 answers; conf/sft/default.yaml), so on the CPU the notes come from the weights as
+    # stored (sft=cpu stores the base in bf16: bench/results/sft.json, 2.1x faster again).
     notes_autocast = sc.notes_autocast is True or (sc.notes_autocast == "auto" and device.type != "cpu")
     gen_loaded = LoadedModel(model=unwrapped, tokenizer=tokenizer, device=device,
                              dtype=loaded.dtype, source=loaded.source, path=loaded.path)

@@ -27,7 +27,7 @@ structure_weight: 1.0      # loss weight of the tokens that end a line or the tu
 failure_notes: false       # true: failure-driven SFT (notes from the current model after each epoch); false: plain LoRA SFT
 notes_max_prompts: null    # re-answer at most this many training prompts per refresh (a seeded subset; null: all)
 notes_batch_size: 8        # sequences per generate call in the refresh
-notes_autocast: auto       # refresh generation under the training autocast: auto (GPU yes, CPU no: CPU bf16 autocast re-casts the fp32 weights every token, 22 s vs 12 s for 4 answers) | true | false
+notes_autocast: auto       # refresh generation under the training autocast: auto (GPU yes, CPU no) | true | false. CPU, LoRA model, 2 threads, 4 answers: 22 s with autocast, 12 s without
 notes_final: false         # also refresh after the last epoch (statistics of the final model; its notes train nothing)
 checkpoint_every: 0        # also checkpoint every N optimizer steps (0: at the end of each epoch only)
 checkpoint_keep: 2         # checkpoints kept (the newest)
