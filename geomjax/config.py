@@ -71,7 +71,10 @@ def _convert(value, hint):
 def config_from_mapping(cls, cfg: Mapping | None, group: str, error: type[Exception] = ValueError):
     """``cls(**cfg)`` with unknown keys and ill-typed values raising ``error`` naming
     ``group.field``; the dataclass's own ``__post_init__`` checks (ranges) follow and
-    their ValueError is re-raised as ``error`` too."""
+    their ValueError is re-raised as ``error`` too. An instance of ``cls`` passes through,
+    so every ``from_cfg`` accepts a typed config as well as a mapping."""
+    if isinstance(cfg, cls):
+        return cfg
     if cfg is None:
         return cls()
     data = dict(cfg.items())

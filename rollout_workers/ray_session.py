@@ -76,8 +76,6 @@ class RayConfig:
 
     @classmethod
     def from_cfg(cls, cfg: Mapping[str, Any] | None) -> RayConfig:
-        if isinstance(cfg, cls):
-            return cfg
         return config_from_mapping(cls, cfg, "ray", RayConfigError)
 
     def object_store_bytes(self) -> int:

@@ -59,8 +59,8 @@ from geomjax.errors import UserError
 from rollout_workers.types import AdapterWeights, RolloutGroup, RolloutTask
 from trainer import checkpoint as ckpt
 from trainer.grpo_algos import group_advantages, k3_kl, policy_loss
+from trainer.sft import DEFAULT_TARGETS, yaml_no_precision  # one LoRA target list for SFT and GRPO
 
-DEFAULT_TARGETS = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
 VIOLATIONS = ("out_of_workspace", "collision", "swept_collision", "step_size", "unparsed")
 LOG_COLUMNS = ("version", "reward", "reward_std", "frac_reward_zero_std", "kl", "loss", "entropy",
                "clip_ratio/low_mean", "clip_ratio/high_mean", "ratio/mean", "grad_norm", "lr",
@@ -169,11 +169,7 @@ class GRPOConfig:
 
     @classmethod
     def from_cfg(cls, cfg: Mapping[str, Any] | None) -> GRPOConfig:
-        if isinstance(cfg, cls):
-            return cfg
-        if cfg is not None and cfg.get("mixed_precision") is False:  # YAML 1.1 reads `no` as false
-            cfg = {**cfg, "mixed_precision": "no"}
-        return config_from_mapping(cls, cfg, "grpo", GRPOError)
+        return config_from_mapping(cls, yaml_no_precision(cfg), "grpo", GRPOError)
 
     @property
     def optimizer_steps(self) -> int:
@@ -207,8 +203,6 @@ class RolloutConfig:
 
     @classmethod
     def from_cfg(cls, cfg: Mapping[str, Any] | None) -> RolloutConfig:
-        if isinstance(cfg, cls):
-            return cfg
         return config_from_mapping(cls, cfg, "rollout", GRPOError)
 
 

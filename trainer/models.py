@@ -107,8 +107,6 @@ class ModelConfig:
 
     @classmethod
     def from_cfg(cls, cfg: Mapping[str, Any] | None) -> ModelConfig:
-        if isinstance(cfg, cls):
-            return cfg
         return config_from_mapping(cls, cfg, "model", ModelError)
 
 
@@ -137,8 +135,6 @@ class GenerationConfig:
 
     @classmethod
     def from_cfg(cls, cfg: Mapping[str, Any] | None) -> GenerationConfig:
-        if isinstance(cfg, cls):
-            return cfg
         return config_from_mapping(cls, cfg, "generation", ModelError)
 
 

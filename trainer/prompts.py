@@ -65,8 +65,6 @@ class PromptConfig:
 
     @classmethod
     def from_cfg(cls, cfg: Mapping[str, Any] | None) -> PromptConfig:
-        if isinstance(cfg, cls):
-            return cfg
         return config_from_mapping(cls, cfg, "prompt", PromptError)
 
 

@@ -131,11 +131,7 @@ class SFTConfig:
 
     @classmethod
     def from_cfg(cls, cfg: Mapping[str, Any] | None) -> SFTConfig:
-        if isinstance(cfg, cls):
-            return cfg
-        if cfg is not None and cfg.get("mixed_precision") is False:  # YAML 1.1 reads `no` as false
-            cfg = {**cfg, "mixed_precision": "no"}
-        return config_from_mapping(cls, cfg, "sft", SFTError)
+        return config_from_mapping(cls, yaml_no_precision(cfg), "sft", SFTError)
 
 
 # ------------------------------------------------------------------------------------
@@ -149,6 +145,13 @@ def cpu_has_amx() -> bool:
             return "amx_bf16" in handle.read()
     except OSError:  # not Linux: torch's own view (AMX shows only in newer builds)
         return "AMX" in str(torch.backends.cpu.get_cpu_capability()).upper()
+
+
+def yaml_no_precision(cfg: Any) -> Any:
+    """``mixed_precision: no`` as the string: YAML 1.1 reads a bare ``no`` as false."""
+    if isinstance(cfg, Mapping) and cfg.get("mixed_precision") is False:
+        return {**cfg, "mixed_precision": "no"}
+    return cfg
 
 
 def resolve_mixed_precision(name: str, device: torch.device) -> str:
