@@ -51,7 +51,13 @@ def main(argv: list[str] | None = None) -> dict:
                         "with /usr/bin/time while the run had the machine to itself")
     parser.add_argument("--out", default="bench/results/sft_learning.json")
     args = parser.parse_args(argv)
-    wall = {k: float(v) for k, v in (item.split("=") for item in args.wall.split(",") if item)}
+    wall = {}
+    for item in filter(None, args.wall.split(",")):
+        label, _, seconds = item.partition("=")
+        try:
+            wall[label] = float(seconds)
+        except ValueError:
+            parser.error(f"--wall {item!r}: expected label=seconds")
     rows = []
     for label in args.labels.split(","):
         metrics = Path(args.eval) / label / "metrics.json"
