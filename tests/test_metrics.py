@@ -75,3 +75,22 @@ def test_retries_reported_apart_from_single_shot():
 def test_empty_group_is_none_not_an_error():
     m = group_metrics([])
     assert m["n"] == 0 and m["success_pct"] is None and m["reward_mean"] is None
+
+
+def test_ood_only_file_counts_zero_id_and_marks_fallback_cells():
+    """20 OOD scenes and no ID scene: Scenes reads 0/20, Parse..C4 say they cover all 20."""
+    records = [rec("ood", verdict("collision" if i % 4 else None)) for i in range(20)]
+    m = compute_metrics(records)
+    assert m["by_split"]["all"]["n"] == 20 and m["by_split"]["ood"]["n"] == 20
+    row = next(line for line in markdown_table({"p": m}).splitlines() if line.startswith("| p "))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1] == "0/20"
+    assert cells[2] == "100.0 (all 20)" and cells[3] == "25.0 (all 20)"
+    assert cells[5] == "75.0 (all 20)"  # C2 over all scenes
+    assert cells[8] == "25.0"  # the OOD column is over the OOD scenes: no mark
+
+
+def test_id_cells_carry_no_fallback_mark():
+    m = compute_metrics([rec("id", verdict()), rec("ood", verdict())])
+    row = next(line for line in markdown_table({"p": m}).splitlines() if line.startswith("| p "))
+    assert "(all" not in row

@@ -116,11 +116,19 @@ def table_row(policy: str, metrics: Mapping, suffix: str = "") -> str:
 
     reward = (f"{_fmt(g(every, 'reward_mean'), 3)} ± {_fmt(g(every, 'reward_std'), 3)}"
               if g(every, "reward_mean") is not None else "—")
-    n_id = groups["id"]["n"] if "id" in groups else every["n"]
+    # The scene counts say what each column counts: no ID scene is 0 ID, never "all".
+    n_id = groups["id"]["n"] if "id" in groups else 0
     n_ood = ood["n"] if ood is not None else 0
-    return (f"| {policy} | {n_id}/{n_ood} | {_fmt(g(main, 'parse_pct'))} | {_fmt(g(main, 'success_pct'))} "
-            f"| {_fmt(g(main, 'c1_pct'))} | {_fmt(g(main, 'c2_pct'))} | {_fmt(g(main, 'c3_pct'))} "
-            f"| {_fmt(g(main, 'c4_pct'))} | {_fmt(g(ood, 'success_pct'))} | {reward} "
+    # With no ID scene, Parse..C4 fall back to every scene: the cell says so itself.
+    mark = "" if "id" in groups else f" (all {every['n']})"
+
+    def cell(key):
+        value = g(main, key)
+        return _fmt(value) + (mark if value is not None else "")
+
+    return (f"| {policy} | {n_id}/{n_ood} | {cell('parse_pct')} | {cell('success_pct')} "
+            f"| {cell('c1_pct')} | {cell('c2_pct')} | {cell('c3_pct')} "
+            f"| {cell('c4_pct')} | {_fmt(g(ood, 'success_pct'))} | {reward} "
             f"| {_fmt(every.get('seconds_per_scene'), 3)} |")
 
 
@@ -133,7 +141,8 @@ def markdown_table(rows: Mapping[str, Mapping]) -> str:
             lines.append(table_row(f"{policy} + retries", metrics, "_retries"))
     groups = {name for m in rows.values() for name in m["by_split"]}
     lines.append("")
-    lines.append("Columns Parse..C4 are over the ID scenes (all scenes if none is ID); OOD "
+    lines.append("Columns Parse..C4 are over the ID scenes (with no ID scene, over all scenes, "
+                 "marked `(all N)` in the cell); OOD "
                  "Success over the OOD scenes; reward (mean ± std) and time over all scenes. "
                  "For planners Parse % is the share of scenes they returned a plan for. "
                  f"Splits present: {', '.join(sorted(groups))}.")
