@@ -203,6 +203,9 @@ class RolloutWorker:
         self.worker_id = spec.worker_id
         self._allow_fault = allow_fault
         loaded = load_model(spec.model)
+        from trainer.precision import announce, report
+
+        announce(f"rollout worker {spec.worker_id}", report(loaded.device, model_dtype=loaded.dtype))
         if loaded.adapter is None:
             from trainer.sft import SFTConfig, add_lora
 

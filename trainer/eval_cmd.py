@@ -7,6 +7,7 @@ one row per policy folder in DIR.
 
 from __future__ import annotations
 
+import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -62,6 +63,17 @@ def cmd_eval(overrides: Sequence[str]) -> None:
     if "/" in label or label in ("", ".", ".."):
         raise UsageError(f"eval.label={label!r}: must be a plain folder name")
     root = Path(cfg.out)
+    run_config = dict(plain)
+    loaded = getattr(policy, "loaded", None)
+    if loaded is not None:  # a model policy: say which precision it runs in, once
+        from trainer.precision import announce, report
+
+        if settings.merge_adapter and loaded.adapter is not None and hasattr(loaded.model, "merge_and_unload"):
+            loaded.model = loaded.model.merge_and_unload()  # W + s·BA once, not per token
+        run_config["precision"] = report(loaded.device, model_dtype=loaded.dtype)
+        announce(f"eval {label}", run_config["precision"])
+    (root / label).mkdir(parents=True, exist_ok=True)
+    (root / label / "config.json").write_text(json.dumps(run_config, indent=1, default=str) + "\n")
     metrics = evaluate(policy, scenes, root / label, scorer, settings,
                        progress=sys.stderr.isatty())
     table = write_table(root)

@@ -50,6 +50,7 @@ class EvalSettings:
     tolerant_parse: bool = False
     label: str | None = None
     threads: int = 0
+    merge_adapter: bool = True
 
     def __post_init__(self) -> None:
         if self.threads < 0:

@@ -469,9 +469,11 @@ class GRPOLearner:
         from accelerate import Accelerator
         from accelerate.state import AcceleratorState
 
-        from trainer.models import load_model, resolve_device
+        from trainer.models import load_model, resolve_device, resolve_dtype
+        from trainer.precision import PrecisionError
+        from trainer.precision import mixed_precision as precision_mixed
         from trainer.prompts import PromptBuilder
-        from trainer.sft import LRSchedule, resolve_mixed_precision
+        from trainer.sft import LRSchedule
 
         self.cfg = cfg = _plain(cfg)
         inputs = check_inputs(cfg)
@@ -487,13 +489,15 @@ class GRPOLearner:
         self.scoring = scoring_config(cfg, gc)
 
         device = resolve_device(model_cfg.device)
-        if gc.mixed_precision == "fp16" and device.type != "cuda":
-            raise GRPOError("grpo.mixed_precision=fp16: only on a GPU (use bf16 on the CPU)")
+        try:
+            mixed = precision_mixed(gc.mixed_precision, device, "grpo.mixed_precision")
+        except PrecisionError as exc:
+            raise GRPOError(str(exc)) from None
         # The learner may be built several times in one process (tests, sweeps): keep the
         # process-level state (device, process group), drop the rest.
         AcceleratorState._reset_state(reset_partial_state=False)
         self.accelerator = Accelerator(cpu=device.type == "cpu",
-                                       mixed_precision=resolve_mixed_precision(gc.mixed_precision, device))
+                                       mixed_precision=mixed)
         if self.accelerator.num_processes > 1:
             raise GRPOError("the GRPO learner runs in one process (one GPU or the CPU); "
                             "launch it without accelerate launch")
@@ -504,6 +508,14 @@ class GRPOLearner:
             loaded = load_model(replace(model_cfg, device=str(self.device)))
         self.tokenizer = loaded.tokenizer
         self.model_cfg = replace(model_cfg, device=str(self.device))
+        from trainer.precision import announce, report
+
+        # Rollout workers resolve model.dtype=auto on their own node (and print it there);
+        # on this machine it resolves as below.
+        self.precision = report(self.device, model_dtype=loaded.dtype, mixed_precision=mixed,
+                                rollout_dtype=resolve_dtype(model_cfg.dtype, torch.device("cpu"))
+                                if self.rc.num_workers else loaded.dtype)
+        announce("grpo", self.precision)
         base = loaded.model
         base.requires_grad_(False)
         if gc.gradient_checkpointing:
@@ -809,7 +821,8 @@ class GRPOLearner:
             last = self.resume()
             if last is not None:
                 print(f"grpo: resumed from {last} (step {self.step_index}, version {self.version})")
-        (out / "config.json").write_text(json.dumps(self.cfg, indent=1, default=str) + "\n")
+        (out / "config.json").write_text(json.dumps({**self.cfg, "precision": self.precision},
+                                                    indent=1, default=str) + "\n")
         log = TrainLog(out, LOG_COLUMNS, resume_step=self.step_index if self.cfg.get("resume") else None)
         history = _read_history(out / "history.jsonl", self.step_index)
         _truncate_jsonl(out / "completions.jsonl", self.step_index)

@@ -163,18 +163,15 @@ def resolve_device(name: str | None) -> torch.device:
     return device
 
 
-_DTYPES = {"float32": torch.float32, "fp32": torch.float32, "bfloat16": torch.bfloat16,
-           "bf16": torch.bfloat16, "float16": torch.float16, "fp16": torch.float16}
-
-
 def resolve_dtype(name: str | None, device: torch.device) -> torch.dtype:
-    """``auto`` -> bfloat16 on a GPU, float32 on the CPU (safe everywhere)."""
-    name = str(name or "auto")
-    if name == "auto":
-        return torch.bfloat16 if device.type == "cuda" else torch.float32
-    if name not in _DTYPES:
-        raise ModelError(f"model.dtype={name}: expected auto, float32, bfloat16 or float16")
-    return _DTYPES[name]
+    """``model.dtype``: ``auto`` -> bf16 where it is fast on ``device`` (a GPU with bf16, a
+    CPU with AMX / AVX512_BF16), else fp32 (fp16 on an older GPU): :mod:`trainer.precision`."""
+    from trainer.precision import PrecisionError, storage_dtype
+
+    try:
+        return storage_dtype(name, device, "model.dtype")
+    except PrecisionError as exc:
+        raise ModelError(str(exc)) from None
 
 
 def cache_root(cfg: Mapping[str, Any] | None = None) -> Path:

@@ -16,7 +16,7 @@ grpo:
   beta_kl: 0.04            # DeepSeekMath / TRL's former default
   micro_batch: 8           # sequences per backward
   gradient_checkpointing: true  # 8B model: activations recomputed
-  mixed_precision: bf16    # bf16 autocast
+  mixed_precision: auto    # bf16 autocast on a GPU with bf16 (fp16 on an older one)
   threads: 0               # torch's default CPU threads
   checkpoint_every: 25     # a checkpoint every 25 steps
 rollout:

@@ -11,7 +11,7 @@ grad_accum: 4              # effective batch 16 per device
 lr: 2.0e-4                 # peak learning rate
 warmup_ratio: 0.03         # warm-up fraction
 gradient_checkpointing: true  # 8B model: activations recomputed
-mixed_precision: bf16      # bf16 autocast
+mixed_precision: auto      # bf16 autocast on a GPU with bf16 (fp16 on an older one)
 threads: 0                 # torch's default CPU threads
 notes_max_prompts: null    # every training prompt re-answered each epoch
 notes_batch_size: 32       # generation batch on the GPU
