@@ -65,6 +65,9 @@ class SFTConfig:
     lora_alpha: float = 32
     lora_dropout: float = 0.05
     target_modules: tuple[str, ...] = DEFAULT_TARGETS
+    lora_layers: int | None = None
+    frozen_cache: bool = True
+    init_adapter: str | None = None
     lr: float = 2.0e-4
     weight_decay: float = 0.0
     betas: tuple[float, ...] = (0.9, 0.999)
@@ -81,7 +84,7 @@ class SFTConfig:
     max_grad_norm: float = 1.0
     gradient_checkpointing: bool = False
     mixed_precision: str = "auto"
-    base_dtype: str | None = None
+    base_dtype: str | None = "auto"
     seed: int = 0
     threads: int = 2
     structure_weight: float = 1.0
@@ -100,6 +103,8 @@ class SFTConfig:
             (self.lora_r >= 1, "lora_r", "must be >= 1"),
             (0 <= self.lora_dropout < 1, "lora_dropout", "must be in [0, 1)"),
             (len(self.target_modules) > 0, "target_modules", "must name at least one module"),
+            (self.lora_layers is None or self.lora_layers >= 1, "lora_layers",
+             "null (every layer) or >= 1 (the last N decoder layers)"),
             (self.lr > 0, "lr", "must be > 0"),
             (len(self.betas) == 2, "betas", "must be two numbers"),
             (self.schedule in ("cosine", "linear", "constant"), "schedule", "cosine, linear or constant"),
@@ -114,8 +119,9 @@ class SFTConfig:
             (self.limit is None or self.limit >= 1, "limit", "null or >= 1"),
             (self.mixed_precision in ("auto", "no", "bf16", "fp16"), "mixed_precision",
              "auto, no, bf16 or fp16"),
-            (self.base_dtype in (None, "float32", "bfloat16", "float16"), "base_dtype",
-             "null (model.dtype), float32, bfloat16 or float16"),
+            (self.base_dtype in (None, "auto", "float32", "bfloat16", "float16"), "base_dtype",
+             "auto (bf16 where it is fast, else float32), null (model.dtype), float32, bfloat16 "
+             "or float16"),
             (self.threads >= 0, "threads", "must be >= 0"),
             (self.structure_weight > 0, "structure_weight", "must be > 0 (1: the plain loss)"),
             (self.notes_max_prompts is None or self.notes_max_prompts >= 1, "notes_max_prompts",
@@ -138,15 +144,6 @@ class SFTConfig:
 # pieces
 
 
-def cpu_has_amx() -> bool:
-    """True on a CPU with AMX (bf16 matmuls in hardware: bf16 autocast pays off)."""
-    try:
-        with open("/proc/cpuinfo") as handle:
-            return "amx_bf16" in handle.read()
-    except OSError:  # not Linux: torch's own view (AMX shows only in newer builds)
-        return "AMX" in str(torch.backends.cpu.get_cpu_capability()).upper()
-
-
 def yaml_no_precision(cfg: Any) -> Any:
     """``mixed_precision: no`` as the string: YAML 1.1 reads a bare ``no`` as false."""
     if isinstance(cfg, Mapping) and cfg.get("mixed_precision") is False:
@@ -154,15 +151,44 @@ def yaml_no_precision(cfg: Any) -> Any:
     return cfg
 
 
-def resolve_mixed_precision(name: str, device: torch.device) -> str:
-    """``auto`` -> bf16 on a GPU that supports it and on an AMX CPU, else ``no``."""
-    if name != "auto":
-        if name == "fp16" and device.type != "cuda":
-            raise SFTError("sft.mixed_precision=fp16: only on a GPU (use bf16 on the CPU)")
-        return name
-    if device.type == "cuda":
-        return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
-    return "bf16" if cpu_has_amx() else "no"
+def resolve_mixed_precision(name: str, device: torch.device, setting: str = "sft.mixed_precision") -> str:
+    """``auto`` -> bf16 where bf16 is fast on ``device`` (:mod:`trainer.precision`), else no."""
+    from trainer.precision import PrecisionError, mixed_precision
+
+    try:
+        return mixed_precision(name, device, setting)
+    except PrecisionError as exc:
+        raise SFTError(str(exc)) from None
+
+
+def load_init_adapter(model: Any, sc: SFTConfig) -> None:
+    """Start the fresh LoRA from ``sft.init_adapter`` (e.g. failure-driven SFT continuing a
+    plain SFT adapter): its weights, checked to have this run's shape (r, targets, layers)."""
+    from peft import set_peft_model_state_dict
+    from safetensors.torch import load_file
+
+    folder = Path(str(sc.init_adapter)).expanduser()
+    weights_file, config_file = folder / "adapter_model.safetensors", folder / "adapter_config.json"
+    if not weights_file.is_file() or not config_file.is_file():
+        raise SFTError(f"sft.init_adapter={folder}: not a LoRA adapter folder "
+                       "(adapter_config.json and adapter_model.safetensors)")
+    try:
+        saved = json.loads(config_file.read_text())
+    except ValueError as err:
+        raise SFTError(f"sft.init_adapter={folder}: adapter_config.json is not JSON ({err})") from None
+    mine = model.peft_config["default"]
+    for key, want in (("r", mine.r), ("target_modules", set(mine.target_modules)),
+                      ("layers_to_transform", mine.layers_to_transform)):
+        got = saved.get(key)
+        got = set(got) if key == "target_modules" and got is not None else got
+        if got != want:
+            raise SFTError(f"sft.init_adapter={folder}: its {key} is {got}, this run's is {want} "
+                           "(set sft.lora_r / target_modules / lora_layers as it was trained)")
+    result = set_peft_model_state_dict(model, load_file(str(weights_file)))
+    missing = [k for k in getattr(result, "missing_keys", []) if "lora_" in k]
+    if missing or getattr(result, "unexpected_keys", []):
+        raise SFTError(f"sft.init_adapter={folder}: its weights do not match this model "
+                       f"(missing {missing[:2]}, unexpected {list(result.unexpected_keys)[:2]})")
 
 
 def lora_target_names(model: Any, targets: Sequence[str]) -> list[str]:
@@ -180,9 +206,18 @@ def add_lora(model: Any, sc: SFTConfig) -> Any:
     """Wrap ``model`` (frozen) with fresh LoRA adapters, initialised from ``sft.seed``."""
     from peft import LoraConfig, get_peft_model
 
+    from trainer.frozen_prefix import supports, top_layer_indices
+
     lora_target_names(model, sc.target_modules)
+    layers = None
+    if sc.lora_layers is not None:
+        if not supports(model):
+            raise SFTError("sft.lora_layers: this model has no Llama-style decoder layers "
+                           "(model.model.layers); leave it null")
+        layers = top_layer_indices(model, sc.lora_layers)
     config = LoraConfig(r=sc.lora_r, lora_alpha=sc.lora_alpha, lora_dropout=sc.lora_dropout,
-                        target_modules=list(sc.target_modules), bias="none", task_type="CAUSAL_LM")
+                        target_modules=list(sc.target_modules), bias="none", task_type="CAUSAL_LM",
+                        layers_to_transform=layers, layers_pattern="layers" if layers else None)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(sc.seed)
         return get_peft_model(model, config)
@@ -351,6 +386,8 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
     from tqdm import tqdm
 
     from trainer.models import LoadedModel, ModelConfig, load_model, resolve_device
+    from trainer.precision import announce
+    from trainer.precision import report as precision_report
     from trainer.prompts import PromptBuilder
     from trainer.train_log import TrainLog
 
@@ -364,8 +401,8 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
     model_cfg = ModelConfig.from_cfg(cfg.get("model"))
     if model_cfg.adapter:
         raise SFTError("model.adapter: SFT trains fresh adapters on the base model; leave it null")
-    if sc.base_dtype is not None:  # the frozen base's storage; the LoRA weights stay float32 (peft)
-        model_cfg = replace(model_cfg, dtype=sc.base_dtype)
+    if sc.base_dtype not in (None, "auto"):  # the frozen base's storage; LoRA weights stay float32 (peft)
+        model_cfg = replace(model_cfg, dtype=sc.base_dtype)  # auto / null: model.dtype (auto: the hardware's)
 
     device_name = model_cfg.device
     from accelerate.state import AcceleratorState
@@ -393,6 +430,8 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
             base.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
         base.config.use_cache = False
     model = add_lora(base, sc)
+    if sc.init_adapter:
+        load_init_adapter(model, sc)
     model.train()
     prompts = PromptBuilder(cfg.get("prompt"))
     demos = load_demos(cfg["data"], prompts, sc.limit)
@@ -434,18 +473,24 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
             accelerator.print(f"resumed from {last} (step {step}, epoch {epoch}, window {window})")
     main = accelerator.is_main_process
     log = TrainLog(out, LOG_COLUMNS, resume_step=step) if main else None
+    # Generation under CPU bf16 autocast re-casts the fp32 weights at every decoded token:
+    # with the LoRA model on 2 threads it was 1.8x slower than plain fp32 (22 s vs 12 s for
+    # 4 answers; conf/sft/default.yaml), so on the CPU the notes come from the weights as
+    # stored (bf16 where bf16 is fast: trainer.precision decides sft.base_dtype=auto).
+    notes_autocast = sc.notes_autocast is True or (sc.notes_autocast == "auto" and device.type != "cpu")
+    precision = precision_report(device, base_dtype=loaded.dtype, lora_dtype="float32",
+                                 mixed_precision=accelerator.mixed_precision,
+                                 notes_dtype=(accelerator.mixed_precision if notes_autocast
+                                              and accelerator.mixed_precision != "no" else loaded.dtype))
     if main:
-        (out / "config.json").write_text(json.dumps(cfg, indent=1, default=str) + "\n")
+        announce("sft", precision)
+        (out / "config.json").write_text(json.dumps({**cfg, "precision": precision}, indent=1,
+                                                    default=str) + "\n")
     show = sc.progress if sc.progress != "auto" else sys.stderr.isatty()
     bar = tqdm(total=total, initial=step, desc="sft", unit="step", disable=not (show and main))
     pad = tokenizer.pad_token_id
     token_weights = structure_weights(tokenizer, sc.structure_weight)
     unwrapped = accelerator.unwrap_model(model)
-    # Generation under CPU bf16 autocast re-casts the fp32 weights at every decoded token:
-    # with the LoRA model on 2 threads it was 1.8x slower than plain fp32 (22 s vs 12 s for
-    # 4 answers; conf/sft/default.yaml), so on the CPU the notes come from the weights as
-    # stored (sft=cpu stores the base in bf16: bench/results/sft.json, 2.1x faster again).
-    notes_autocast = sc.notes_autocast is True or (sc.notes_autocast == "auto" and device.type != "cpu")
     gen_loaded = LoadedModel(model=unwrapped, tokenizer=tokenizer, device=device,
                              dtype=loaded.dtype, source=loaded.source, path=loaded.path)
 
@@ -461,10 +506,64 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
                       keep=sc.checkpoint_keep)
         accelerator.wait_for_everyone()
 
+    prefix = None
+    if sc.lora_layers is not None and sc.frozen_cache and world == 1:
+        from trainer.frozen_prefix import FrozenPrefix, num_layers
+
+        first = num_layers(unwrapped) - min(sc.lora_layers, num_layers(unwrapped))
+        if first > 0:
+            prefix = FrozenPrefix(unwrapped, first)
+    def refresh(after_epoch: int) -> list:
+        """Re-answer the refresh prompts with the current model; new notes, new examples.
+        ``after_epoch`` -1: before training (a run that starts from sft.init_adapter)."""
+        nonlocal dropped
+        # before training (-1) draws its own subset: the stream of epoch 10**6
+        idx = refresh_indices(len(demos), sc.notes_max_prompts, sc.seed,
+                              after_epoch if after_epoch >= 0 else 10**6)
+        mine = idx[rank::world]
+        done = refresh_notes(gen_loaded, prompts, scorer, demos, notes, mine, cfg.get("generation"),
+                                batch_size=sc.notes_batch_size,
+                                autocast=accelerator.autocast() if notes_autocast else None)
+        records = _gather(accelerator, done.records)
+        for r in records:
+            notes[r["index"]] = r["note"]
+        stats = _stats_of(records, done.stats, world)
+        stats.update({"epoch": after_epoch, "step": step})
+        history.append(stats)
+        if main:
+            ndir = out / "notes"
+            ndir.mkdir(parents=True, exist_ok=True)
+            name = f"epoch-{after_epoch:03d}.jsonl" if after_epoch >= 0 else "initial.jsonl"
+            with (ndir / name).open("w") as handle:
+                for r in sorted(records, key=lambda r: r["index"]):
+                    handle.write(json.dumps(r) + "\n")
+            (ndir / "stats.json").write_text(json.dumps(history, indent=1) + "\n")
+            log.scalars(step, {"parse_pct": stats["parse_pct"], "success_pct": stats["success_pct"],
+                               "seconds_per_100": stats["seconds_per_100"]}, "notes/")
+            when = "before training" if after_epoch < 0 else f"after epoch {after_epoch}"
+            accelerator.print(f"notes {when}: parse {stats['parse_pct']:.0f}%, "
+                              f"success {stats['success_pct']:.0f}%, mix {stats['mix']} "
+                              f"({stats['seconds']:.0f} s)")
+        new_examples, dropped = build_examples(tokenizer, prompts, demos, notes, sc.max_length,
+                                               sc.on_truncate)
+        dropped_by_epoch[str(after_epoch + 1)] = dropped
+        return new_examples
+
+    if sc.init_adapter and sc.failure_notes and step == 0 and epoch == 0 and window == 0 \
+            and not history:
+        examples = refresh(-1)  # the starting model's own failures are the first notes
     steps_this_call = 0
     finished = True
     while epoch < sc.epochs and (sc.max_steps is None or step < sc.max_steps):
         windows = epoch_windows(len(examples), sc, epoch, world, rank)
+        if prefix is not None:  # the frozen layers' states of this epoch's sequences, once
+            t_cache, before = time.perf_counter(), prefix.computed
+            with accelerator.autocast():
+                prefix.prepare([e.input_ids for e in examples])
+            if prefix.computed > before and main:
+                accelerator.print(f"sft: frozen layers 0-{prefix.first - 1} cached for "
+                                  f"{prefix.computed - before} sequences "
+                                  f"({time.perf_counter() - t_cache:.1f} s)")
         while window < len(windows):
             if sc.max_steps is not None and step >= sc.max_steps:
                 break
@@ -473,14 +572,11 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
             n_labels = sum(sum(len(e.completion_ids) for e in b) for b in batches)
             loss_sum = 0.0
             for k, batch in enumerate(batches):
-                inputs = {key: v.to(device) for key, v in collate(batch, pad).items()}
                 sync = k == len(batches) - 1
                 ctx = accelerator.no_sync(model) if (world > 1 and not sync) else _null()
                 with ctx:
                     with accelerator.autocast():
-                        logits = model(input_ids=inputs["input_ids"],
-                                       attention_mask=inputs["attention_mask"]).logits
-                    nll, _ = completion_loss_sum(logits, inputs["labels"], token_weights)
+                        nll = batch_nll(model, batch, pad, device, token_weights, prefix)
                     accelerator.backward(nll / max(1, n_labels))
                 loss_sum += float(nll.detach())
             lr = optimizer.param_groups[0]["lr"]
@@ -517,32 +613,7 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
         # end of epoch: refresh the notes (failure-driven), then checkpoint
         if sc.failure_notes and (epoch < sc.epochs - 1 or sc.notes_final) \
                 and (sc.max_steps is None or step < sc.max_steps or sc.notes_final):
-            idx = refresh_indices(len(demos), sc.notes_max_prompts, sc.seed, epoch)
-            mine = idx[rank::world]
-            refresh = refresh_notes(gen_loaded, prompts, scorer, demos, notes, mine, cfg.get("generation"),
-                                    batch_size=sc.notes_batch_size,
-                                    autocast=accelerator.autocast() if notes_autocast else None)
-            records = _gather(accelerator, refresh.records)
-            for r in records:
-                notes[r["index"]] = r["note"]
-            stats = _stats_of(records, refresh.stats, world)
-            stats.update({"epoch": epoch, "step": step})
-            history.append(stats)
-            if main:
-                ndir = out / "notes"
-                ndir.mkdir(parents=True, exist_ok=True)
-                with (ndir / f"epoch-{epoch:03d}.jsonl").open("w") as handle:
-                    for r in sorted(records, key=lambda r: r["index"]):
-                        handle.write(json.dumps(r) + "\n")
-                (ndir / "stats.json").write_text(json.dumps(history, indent=1) + "\n")
-                log.scalars(step, {"parse_pct": stats["parse_pct"], "success_pct": stats["success_pct"],
-                                   "seconds_per_100": stats["seconds_per_100"]}, "notes/")
-                accelerator.print(f"notes after epoch {epoch}: parse {stats['parse_pct']:.0f}%, "
-                                  f"success {stats['success_pct']:.0f}%, mix {stats['mix']} "
-                                  f"({stats['seconds']:.0f} s)")
-            examples, dropped = build_examples(tokenizer, prompts, demos, notes, sc.max_length,
-                                               sc.on_truncate)
-            dropped_by_epoch[str(epoch + 1)] = dropped
+            examples = refresh(epoch)
         epoch += 1
         window = 0
         stopping = stop_after is not None and steps_this_call >= stop_after
@@ -565,6 +636,30 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
         log.close()
         (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return SFTResult(out=out, adapter=adapter, step=step, finished=finished, summary=summary)
+
+
+def batch_nll(model: Any, batch: Sequence[Example], pad: int, device: Any,
+              token_weights: Any = None, prefix: Any = None) -> torch.Tensor:
+    """Summed completion NLL of one micro-batch.
+
+    Logits are computed only from the last prompt position on (``logits_to_keep``): the
+    prompt's own next-token logits are never in the loss, and over a 49k vocabulary they
+    are a fifth of the forward pass. With ``prefix`` (a :class:`FrozenPrefix`) the frozen
+    layers' cached states go in and only the adapted layers run.
+    """
+    inputs = {key: v.to(device) for key, v in collate(batch, pad).items()}
+    start = min(len(e.prompt_ids) for e in batch) - 1  # first position that predicts a label
+    keep = inputs["input_ids"].shape[1] - start
+    if prefix is not None:
+        embeds = prefix.embeds([e.input_ids for e in batch]).to(device)
+        with prefix.top_only():
+            logits = model(inputs_embeds=embeds, attention_mask=inputs["attention_mask"],
+                           logits_to_keep=keep).logits
+    else:
+        logits = model(input_ids=inputs["input_ids"], attention_mask=inputs["attention_mask"],
+                       logits_to_keep=keep).logits
+    nll, _ = completion_loss_sum(logits, inputs["labels"][:, start:], token_weights)
+    return nll
 
 
 class _null:

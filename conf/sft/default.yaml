@@ -4,6 +4,9 @@ lora_r: 16                 # LoRA rank
 lora_alpha: 32             # LoRA alpha (scale = alpha / r)
 lora_dropout: 0.05         # dropout on the LoRA input (0: off; deterministic by seed)
 target_modules: [q_proj, k_proj, v_proj, o_proj, gate_proj, up_proj, down_proj]  # attention and MLP projections
+lora_layers: null          # LoRA on the last N decoder layers only (null: every layer); backward stops at the first adapted layer
+frozen_cache: true         # with lora_layers: cache the hidden states entering the first adapted layer once per sequence (exact: the layers below are frozen); one process only
+init_adapter: null         # start from this LoRA adapter folder (same r / targets / layers), e.g. failure-driven SFT continuing a plain SFT run; with failure_notes its first notes come before training
 lr: 2.0e-4                 # peak learning rate (AdamW)
 weight_decay: 0.0          # AdamW weight decay on the LoRA weights
 betas: [0.9, 0.999]        # AdamW betas
@@ -19,8 +22,8 @@ on_truncate: error         # a sequence longer than max_length: error (fail loud
 limit: null                # use only the first N demonstrations (null: all)
 max_grad_norm: 1.0         # gradient clipping by global norm (0: off)
 gradient_checkpointing: false  # recompute activations in backward (less memory, ~30% slower)
-base_dtype: null           # storage dtype of the frozen base weights: null (model.dtype) | float32 | bfloat16 | float16; LoRA weights stay float32
-mixed_precision: auto      # auto (bf16 on GPU and on a CPU with AMX, else no) | no | bf16 | fp16 (GPU only)
+base_dtype: auto           # storage dtype of the frozen base weights: auto (model.dtype, whose auto is bf16 where bf16 is fast, else float32) | float32 | bfloat16 | float16; LoRA weights stay float32
+mixed_precision: auto      # auto (bf16 where bf16 is fast: a GPU with bf16, a CPU with AMX / AVX512_BF16; else no; trainer/precision.py) | no | bf16 | fp16 (GPU only)
 seed: 0                    # seed of LoRA init, data order (a permutation per epoch), dropout
 threads: 2                 # torch CPU threads (torch.set_num_threads); 0: leave torch's default
 structure_weight: 1.0      # loss weight of the tokens that end a line or the turn (they decide the row count); 1: the plain loss
