@@ -252,11 +252,22 @@ def test_hydra_config_nodes_are_accepted(tiny: LoadedModel):
     assert generate(loaded, PROMPTS[:2], gen) == generate(tiny, PROMPTS[:2], GREEDY)
 
 
-def test_dtype_and_device_auto():
+def test_dtype_and_device_auto(monkeypatch):
+    """auto follows trainer.precision (forced here, so the test does not depend on the host)."""
+    from trainer import precision
+
     cpu = torch.device("cpu")
-    assert models.resolve_dtype("auto", cpu) == torch.float32
-    assert models.resolve_dtype("auto", torch.device("cuda")) == torch.bfloat16
-    assert models.resolve_dtype("bf16", cpu) == torch.bfloat16
+    monkeypatch.setattr(precision, "_cpu_flags", lambda: {"avx2"})
+    precision.cpu_bf16.cache_clear()
+    try:
+        assert models.resolve_dtype("auto", cpu) == torch.float32
+        monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: True)
+        assert models.resolve_dtype("auto", torch.device("cuda")) == torch.bfloat16
+        monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: False)
+        assert models.resolve_dtype("auto", torch.device("cuda")) == torch.float16
+        assert models.resolve_dtype("bf16", cpu) == torch.bfloat16
+    finally:
+        precision.cpu_bf16.cache_clear()
     assert models.resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
     assert os.environ["HF_HUB_OFFLINE"] == "1"
 
