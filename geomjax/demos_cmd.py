@@ -17,6 +17,8 @@ def cmd_demos(overrides: Sequence[str]) -> None:
     print(f"wrote {counts['train']} demonstrations, {counts['eval_id']} ID and "
           f"{counts['eval_ood']} OOD evaluation scenes to {cfg.out} (every scene certified)")
     for name, stats in rej.items():
+        if not stats["layouts_tried"]:  # a set of 0 scenes (e.g. n_train=0): nothing was drawn
+            continue
         print(f"  {name}: {stats['scenes']} kept of {stats['layouts_tried']} layouts tried "
               f"(rejection rate {stats['rejection_rate']:.1%})")
         for reason, rate in sorted(stats["rejection_rate_by_reason"].items()):
