@@ -34,6 +34,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/llm_bench.py
 	$(BIN)/python bench/scoring_bench.py
 	@test -f data/demos/train.jsonl || $(BIN)/narrowpass demos out=data/demos n_train=80 n_eval_id=50 n_eval_ood=0
+	$(BIN)/python bench/precision_bench.py --data data/demos/train.jsonl
 	$(BIN)/python bench/sft_bench.py --data data/demos/train.jsonl
 	$(BIN)/python bench/grpo_bench.py
 
