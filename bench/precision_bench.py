@@ -23,6 +23,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import platform
@@ -69,9 +70,8 @@ def sft_step_s(data: str, dtype: str, steps: int, threads: int) -> dict:
         t0 = time.perf_counter()
         train(OmegaConf.to_container(cfg, resolve=True))
         wall = time.perf_counter() - t0
-        rows = (Path(tmp) / "run" / "log.csv").read_text().splitlines()[1:]
-    header = "step,epoch,loss,lr,grad_norm,tokens,completion_tokens,tokens_per_s,seconds".split(",")
-    seconds = [float(r.split(",")[header.index("seconds")]) for r in rows]
+        with (Path(tmp) / "run" / "log.csv").open() as handle:
+            seconds = [float(row["seconds"]) for row in csv.DictReader(handle)]
     later = seconds[1:] or seconds
     return {"steps": len(seconds), "step_s_median": round(statistics.median(later), 3),
             "step_s": [round(s, 3) for s in seconds], "wall_s": round(wall, 1)}

@@ -10,7 +10,7 @@ step of every epoch. Two savings follow, both exact:
   final norm and the LM head only.
 
 On a 2-core CPU without fast bf16 this is what makes LoRA SFT of SmolLM2-135M fit a demo:
-``bench/sft_bench.py`` and conf/sft/cpu.yaml hold the measured step times.
+conf/sft/cpu.yaml and the README ("Training: LoRA SFT") hold the measured step times.
 
 The cache is keyed by the sequence's token ids, so a failure-driven epoch whose note changed
 a prompt gets a fresh entry, and the layers are swapped in and out of the model around each
@@ -106,18 +106,16 @@ class FrozenPrefix:
 
     def prepare(self, sequences: Sequence[Sequence[int]]) -> None:
         """Make sure every sequence is cached, and forget those no longer asked for."""
-        wanted = [tuple(int(t) for t in s) for s in sequences]
+        wanted = _keys(sequences)
         keep = set(wanted)
         for key in [k for k in self._cache if k not in keep]:
             del self._cache[key]
-        missing = list(dict.fromkeys(s for s in wanted if s not in self._cache))
-        if missing:
-            self._compute(missing)
+        self._fill(wanted)
 
     def embeds(self, sequences: Sequence[Sequence[int]]) -> torch.Tensor:
         """Right-padded (B, T, H) hidden states entering layer ``first`` (zeros as padding)."""
-        keys = [tuple(int(t) for t in s) for s in sequences]
-        self.prepare_missing(keys)
+        keys = _keys(sequences)
+        self._fill(keys)
         width = max(len(k) for k in keys)
         first = self._cache[keys[0]]
         out = first.new_zeros(len(keys), width, first.shape[-1])
@@ -125,7 +123,7 @@ class FrozenPrefix:
             out[j, :len(k)] = self._cache[k]
         return out
 
-    def prepare_missing(self, keys: Sequence[tuple[int, ...]]) -> None:
+    def _fill(self, keys: Sequence[tuple[int, ...]]) -> None:
         missing = list(dict.fromkeys(k for k in keys if k not in self._cache))
         if missing:
             self._compute(missing)
@@ -135,6 +133,10 @@ class FrozenPrefix:
         """Inside: the model runs layers ``first..`` only (feed it :meth:`embeds`)."""
         with _layers(self.inner, list(self.inner.layers)[self.first:]):
             yield
+
+
+def _keys(sequences: Sequence[Sequence[int]]) -> list[tuple[int, ...]]:
+    return [tuple(int(t) for t in s) for s in sequences]
 
 
 __all__ = ["FrozenPrefix", "decoder_of", "num_layers", "supports", "top_layer_indices"]
