@@ -79,9 +79,9 @@ def split_tasks(tasks: Sequence[RolloutTask], n: int) -> list[list[RolloutTask]]
 class LocalRolloutPool:
     """The rollout worker in this process (``rollout.num_workers=0``)."""
 
-    def __init__(self, spec: WorkerSpec) -> None:
+    def __init__(self, spec: WorkerSpec, shared: Any = None) -> None:
         self.spec = spec.with_worker_id(0)
-        self.worker = RolloutWorker(self.spec)
+        self.worker = RolloutWorker(self.spec, shared=shared)
         self.restarts = 0
         self.num_workers = 1
 
@@ -338,12 +338,13 @@ class RayRolloutPool:
 
 def make_rollout_pool(spec: WorkerSpec, num_workers: int, cpus_per_worker: float | None = None,
                       ray_cfg: RayConfig | Mapping[str, Any] | None = None,
-                      max_restarts: int = 3) -> LocalRolloutPool | RayRolloutPool:
-    """``rollout.num_workers=0``: the in-process pool; otherwise the Ray pool."""
+                      max_restarts: int = 3, shared: Any = None) -> LocalRolloutPool | RayRolloutPool:
+    """``rollout.num_workers=0``: the in-process pool (sampling with ``shared``, the
+    learner's loaded policy, when given); otherwise the Ray pool."""
     if num_workers < 0:
         raise RolloutPoolConfigError(f"rollout.num_workers={num_workers}: must be >= 0")
     if num_workers == 0:
-        return LocalRolloutPool(spec)
+        return LocalRolloutPool(spec, shared=shared)
     return RayRolloutPool(spec, num_workers, cpus_per_worker, ray_cfg, max_restarts=max_restarts)
 
 

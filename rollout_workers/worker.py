@@ -34,6 +34,7 @@ learner trains on; the scorer still parses and verifies, so the verdict statisti
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import math
 import os
@@ -186,10 +187,29 @@ def compact_score(answer: Any) -> dict:
             "feasible": bool(answer.feasible), "reward": float(answer.reward)}
 
 
+@contextlib.contextmanager
+def eval_mode(model: Any):
+    """Every module in eval mode while sampling, each module's own mode restored after.
+
+    A shared learner model is in train mode (gradient checkpointing turns the KV cache off
+    there) with its dropouts frozen off; restoring module by module keeps both as they were.
+    """
+    modes = [(m, m.training) for m in model.modules()]
+    model.eval()
+    try:
+        yield model
+    finally:
+        for module, training in modes:
+            module.train(training)
+
+
 class RolloutWorker:
     """Samples and scores GRPO groups with the LoRA weights it was last synced to."""
 
-    def __init__(self, spec: WorkerSpec, *, allow_fault: bool = False) -> None:
+    def __init__(self, spec: WorkerSpec, *, allow_fault: bool = False, shared: Any = None) -> None:
+        """``shared``: a loaded policy to sample with instead of loading one (the in-process
+        worker gets the learner's own model: one base in memory, and every update is in the
+        sampler the moment it is made; :meth:`sync` then only checks the digest)."""
         from trainer.models import GenerationConfig, load_model, stop_token_ids
         from trainer.scoring import Scorer
 
@@ -202,11 +222,13 @@ class RolloutWorker:
         self.spec = spec
         self.worker_id = spec.worker_id
         self._allow_fault = allow_fault
-        loaded = load_model(spec.model)
+        self._shared = shared is not None
+        loaded = shared if self._shared else load_model(spec.model)
         from trainer.precision import announce, report
 
-        announce(f"rollout worker {spec.worker_id}", report(loaded.device, model_dtype=loaded.dtype))
-        if loaded.adapter is None:
+        if not self._shared:  # the learner announced the shared model's precision
+            announce(f"rollout worker {spec.worker_id}", report(loaded.device, model_dtype=loaded.dtype))
+        if loaded.adapter is None and not self._shared:
             from trainer.sft import SFTConfig, add_lora
 
             try:
@@ -237,6 +259,9 @@ class RolloutWorker:
         """
         from peft import set_peft_model_state_dict
 
+        if self._shared:  # the learner's own tensors: nothing to copy, the digest proves it
+            self.version = int(weights.version)
+            return self.digest()
         sent = sorted(weights.tensors)
         if sent != self._names:
             missing = sorted(set(self._names) - set(sent))[:3]
@@ -341,19 +366,20 @@ class RolloutWorker:
         self._check_lengths(tasks, prompts, scenes)
         samples: dict[int, list] = {}
         gen_share: dict[int, float] = {}
-        for batch in self._batches(tasks, prompts, group_size):
-            self._maybe_fault(batch)
-            start = time.perf_counter()
-            out = sample_batch(
-                self.loaded.model, [prompts[t.index] for t in batch], group_size,
-                [task_generator(seed, t.index, device) for t in batch],
-                [self.max_new_tokens(t.expected_rows) for t in batch],
-                temperature=self.spec.temperature, top_p=self.spec.top_p, top_k=self.spec.top_k,
-                stop_ids=self.stop_ids, pad_id=tok.pad_token_id, device=device)
-            took = time.perf_counter() - start
-            for task, group in zip(batch, out, strict=True):
-                samples[task.index] = group
-                gen_share[task.index] = took / len(batch)
+        with eval_mode(self.loaded.model):
+            for batch in self._batches(tasks, prompts, group_size):
+                self._maybe_fault(batch)
+                start = time.perf_counter()
+                out = sample_batch(
+                    self.loaded.model, [prompts[t.index] for t in batch], group_size,
+                    [task_generator(seed, t.index, device) for t in batch],
+                    [self.max_new_tokens(t.expected_rows) for t in batch],
+                    temperature=self.spec.temperature, top_p=self.spec.top_p, top_k=self.spec.top_k,
+                    stop_ids=self.stop_ids, pad_id=tok.pad_token_id, device=device)
+                took = time.perf_counter() - start
+                for task, group in zip(batch, out, strict=True):
+                    samples[task.index] = group
+                    gen_share[task.index] = took / len(batch)
         stops = set(self.stop_ids)
         prefill = self.spec.prefill or ""
         texts = {t.index: [prefill + self._decode(c.ids, stops) for c in samples[t.index]] for t in tasks}

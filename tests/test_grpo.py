@@ -309,3 +309,106 @@ def test_two_ray_workers_give_what_the_in_process_worker_gives(files, tmp_path, 
     a = load_file(str(local.adapter / "adapter_model.safetensors"))
     b = load_file(str(ray_run.adapter / "adapter_model.safetensors"))
     assert all(torch.allclose(a[k], b[k], atol=1e-6) for k in a)
+
+
+# -- the learner's correctness fixes (issue 17) ---------------------------------------
+
+
+def _shifted(group, offset: float) -> RolloutGroup:
+    """The same group as a sampler at another precision or engine would report it."""
+    from dataclasses import replace
+
+    return replace(group, sampling_logprobs=[[lp + offset for lp in lps] for lps in group.sampling_logprobs])
+
+
+def _lora(learner) -> dict:
+    return {n: p.detach().clone() for n, p in learner.peft.named_parameters() if ".default." in n}
+
+
+def test_the_ratio_divides_by_the_learners_own_logprobs_not_the_samplers(files, tmp_path):
+    """A sampler whose log-probs are off by 0.5 (fp32 workers against a bf16 learner, or
+    another engine) changes nothing at num_iterations=1: the ratio is exactly 1 and nothing
+    is clipped; the gap is logged as sampler/logp_abs_diff."""
+    updates = []
+    for offset in (0.0, 0.5):
+        learner = GRPOLearner(_cfg(files, tmp_path / f"o{offset}", "grpo.beta_kl=0.0", "grpo.lr=1e-2"),
+                              source=FixedSource())
+        metrics = learner.learn([_shifted(_group(learner, TEXTS, [1.0, 0.0, 0.5, 0.1]), offset)])
+        assert metrics["ratio/mean"] == pytest.approx(1.0, abs=1e-6)
+        assert metrics["clip_ratio/low_mean"] == metrics["clip_ratio/high_mean"] == 0.0
+        assert metrics["sampler/logp_abs_diff"] == pytest.approx(offset, abs=1e-4)
+        updates.append(_lora(learner))
+    assert updates[0].keys() == updates[1].keys()
+    assert all(torch.allclose(updates[0][n], updates[1][n], atol=1e-7) for n in updates[0])
+
+
+def test_later_iterations_take_the_first_pass_as_the_old_policy(files, tmp_path):
+    """num_iterations=3: the first pass is the old policy (ratio 1 there), the later passes
+    move off it; the sampler's offset still changes nothing."""
+    updates = []
+    for offset in (0.0, -0.4):
+        learner = GRPOLearner(_cfg(files, tmp_path / f"it{offset}", "grpo.num_iterations=3", "grpo.lr=0.05",
+                                   "grpo.epsilon=0.05"), source=FixedSource())
+        metrics = learner.learn([_shifted(_group(learner, TEXTS, [1.0, 0.0, 0.5, 0.0]), offset)])
+        assert metrics["clip_ratio/low_mean"] + metrics["clip_ratio/high_mean"] > 0
+        updates.append(_lora(learner))
+    assert all(torch.allclose(updates[0][n], updates[1][n], atol=1e-6) for n in updates[0])
+
+
+def test_the_reference_forward_runs_only_when_the_kl_term_counts(files, tmp_path, monkeypatch):
+    calls = []
+    for beta, expected in ((0.0, [0, 0]), (0.1, [0, 1])):
+        learner = GRPOLearner(_cfg(files, tmp_path / f"b{beta}", f"grpo.beta_kl={beta}", "grpo.lr=0.01"),
+                              source=FixedSource())
+        real = learner.reference_logprobs
+        counted = []
+        monkeypatch.setattr(learner, "reference_logprobs", lambda b, real=real, c=counted: (c.append(1), real(b))[1])
+        per_learn = []
+        for version in (0, 1):
+            before = len(counted)
+            metrics = learner.learn([_group(learner, TEXTS, [1.0, 0.0, 0.5, 0.0], version=version)])
+            per_learn.append(len(counted) - before)
+        calls.append(per_learn)
+        # at the reference the KL is 0 without a reference forward; after an update it is
+        # measured (beta > 0) or not at all (beta 0: NaN, no forward)
+        assert (metrics["kl"] > 1e-6) if beta else (metrics["kl"] != metrics["kl"])
+        assert (per_learn[0] == 0) and ((per_learn[1] > 0) == bool(expected[1]))
+
+
+@pytest.mark.parametrize("loss_type", ["sequence_sum", "token_mean", "grpo", "dr_grpo"])
+def test_zero_advantage_rows_are_skipped_with_exact_loss_weights(files, tmp_path, monkeypatch, loss_type):
+    """Rewards [1, 0, .5, .5]: two rows have advantage exactly 0. With beta 0 they are not
+    run, and the update equals the one with every row in the loss."""
+    results = []
+    for skip in (True, False):
+        learner = GRPOLearner(_cfg(files, tmp_path / f"{loss_type}{skip}", "grpo.beta_kl=0.0", "grpo.lr=1e-2",
+                                   f"grpo.loss_type={loss_type}", "grpo.micro_batch=2"), source=FixedSource())
+        if not skip:
+            monkeypatch.setattr(learner, "loss_rows", lambda rows: list(rows))
+        group = _group(learner, TEXTS, [1.0, 0.0, 0.5, 0.5])
+        metrics = learner.learn([group])
+        assert metrics["rows/skipped"] == (2 if skip else 0)
+        results.append((_lora(learner), metrics["loss"]))
+    (a, loss_a), (b, loss_b) = results
+    assert loss_a == pytest.approx(loss_b, rel=1e-5, abs=1e-7)
+    assert all(torch.allclose(a[n], b[n], atol=1e-7) for n in a)
+    # with a KL term that has a gradient (after the first update), every row runs
+    learner = GRPOLearner(_cfg(files, tmp_path / f"{loss_type}kl", "grpo.beta_kl=0.1", "grpo.lr=1e-2",
+                               f"grpo.loss_type={loss_type}"), source=FixedSource())
+    assert learner.learn([_group(learner, TEXTS, [1.0, 0.0, 0.5, 0.5])])["rows/skipped"] == 2  # at the reference
+    assert learner.learn([_group(learner, TEXTS, [1.0, 0.0, 0.5, 0.5], version=1)])["rows/skipped"] == 0
+
+
+def test_the_in_process_worker_samples_with_the_learners_model(files, tmp_path):
+    """rollout.num_workers=0: no second base in memory; the worker's digest is the learner's."""
+    learner = GRPOLearner(_cfg(files, tmp_path / "shared", *TOY, "grpo.steps=1"))
+    source = learner.open_source()
+    worker = source.worker
+    assert worker.loaded.model is learner.peft
+    ours = {p.data_ptr() for p in learner.peft.parameters()}
+    assert all(p.data_ptr() in ours for p in worker.loaded.model.parameters())
+    learner.step()
+    assert learner.version == 1 and worker.digest() == (1, learner.weights().digest)
+    assert learner.peft.training  # sampling left the learner's modes as they were
+    assert not any(m.training for m in learner.peft.modules() if isinstance(m, torch.nn.Dropout))
+    learner.close()

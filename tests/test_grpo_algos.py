@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 import torch
 
 from trainer.grpo_algos import group_advantages, k3_kl, policy_loss
@@ -86,3 +88,23 @@ def test_clipping_and_kl_term_by_hand():
     # A < 0: min(-3, -2.6) = -3 and min(-1, -1.6) = -1.6
     assert neg.loss.item() == pytest.approx(3.0 + 1.6)
     assert neg.clip_low == pytest.approx(0.5) and neg.clip_high == 0.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 3), st.integers(1, 5), st.integers(2, 40), st.floats(0.1, 30.0), st.integers(0, 2**31 - 1))
+def test_selective_logprobs_equal_the_full_log_softmax(batch, length, vocab, scale, seed):
+    """gather - logsumexp is log_softmax's chosen entries, in value and gradient, at any
+    logit scale (large logits included)."""
+    from trainer.grpo import selective_logprobs
+
+    gen = torch.Generator().manual_seed(seed)
+    logits = (torch.randn(batch, length, vocab, generator=gen, dtype=torch.float64) * scale).requires_grad_(True)
+    targets = torch.randint(0, vocab, (batch, length), generator=gen)
+    ours = selective_logprobs(logits, targets)
+    ref_logits = logits.detach().clone().requires_grad_(True)
+    ref = torch.log_softmax(ref_logits, dim=-1).gather(-1, targets[..., None]).squeeze(-1)
+    assert torch.allclose(ours, ref, atol=1e-10)
+    weights = torch.randn(batch, length, generator=gen, dtype=torch.float64)
+    (ours * weights).sum().backward()
+    (ref * weights).sum().backward()
+    assert torch.allclose(logits.grad, ref_logits.grad, atol=1e-10)

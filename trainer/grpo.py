@@ -12,7 +12,9 @@ One step (Algorithm 1 of the paper, with TRL's names for the knobs):
 3. refuse groups sampled with an adapter older than ``max_version_lag`` versions;
 4. group-relative advantages, per-token log-probs of the completion tokens (logits divided
    by the sampling temperature, as the workers do), the frozen reference's log-probs, and
-   the clipped surrogate + beta * k3 KL, all from :mod:`trainer.grpo_algos`;
+   the clipped surrogate + beta * k3 KL, all from :mod:`trainer.grpo_algos`; the ratio's
+   denominator is the learner's own log-prob before the update (the sampler's log-probs
+   are only compared with it, ``sampler/logp_abs_diff``);
 5. backward over micro-batches (weighted so that the sum is the loss over the whole
    batch), clip, AdamW step; ``num_iterations`` such updates on the same rollouts;
 6. version += 1 and the new LoRA weights go to every worker (digests compared).
@@ -63,7 +65,8 @@ from trainer.sft import DEFAULT_TARGETS, yaml_no_precision  # one LoRA target li
 
 VIOLATIONS = ("out_of_workspace", "collision", "swept_collision", "step_size", "unparsed")
 LOG_COLUMNS = ("version", "reward", "reward_std", "frac_reward_zero_std", "kl", "loss", "entropy",
-               "clip_ratio/low_mean", "clip_ratio/high_mean", "ratio/mean", "grad_norm", "lr",
+               "clip_ratio/low_mean", "clip_ratio/high_mean", "ratio/mean", "sampler/logp_abs_diff",
+               "rows/skipped", "grad_norm", "lr",
                "completions/mean_length", "completions/clipped_ratio", "parse_rate",
                "success_rate", *[f"violation/{v}" for v in VIOLATIONS], "groups_kept",
                "time/rollout", "time/generate", "time/score", "time/learn", "time/sync", "time/step")
@@ -250,11 +253,12 @@ def check_versions(groups: Sequence[RolloutGroup], version: int, max_lag: int) -
 
 @dataclass(frozen=True)
 class Row:
-    """One completion of the batch: prompt ids, completion ids, sampling log-probs, advantage."""
+    """One completion of the batch: prompt ids, completion ids, the sampler's log-probs
+    (a health check against the learner's own, not the ratio's denominator), advantage."""
 
     prompt_ids: list[int]
     completion_ids: list[int]
-    old_logprobs: list[float]
+    sampler_logprobs: list[float]
     advantage: float
 
 
@@ -278,21 +282,32 @@ def collate_rows(rows: Sequence[Row], pad_id: int, device: torch.device) -> dict
     column, so the logits of the last T + 1 positions hold all completion predictions."""
     p_width = max(len(r.prompt_ids) for r in rows)
     t_width = max(len(r.completion_ids) for r in rows)
-    ids, attn, cmask, old, adv = [], [], [], [], []
+    ids, attn, cmask, sampler, adv = [], [], [], [], []
     for r in rows:
         lp, lc = len(r.prompt_ids), len(r.completion_ids)
         ids.append([pad_id] * (p_width - lp) + r.prompt_ids + r.completion_ids + [pad_id] * (t_width - lc))
         attn.append([0] * (p_width - lp) + [1] * (lp + lc) + [0] * (t_width - lc))
         cmask.append([1.0] * lc + [0.0] * (t_width - lc))
-        old.append(r.old_logprobs + [0.0] * (t_width - lc))
+        sampler.append(r.sampler_logprobs + [0.0] * (t_width - lc))
         adv.append(r.advantage)
     attention = torch.tensor(attn, device=device)
     return {"input_ids": torch.tensor(ids, device=device), "attention_mask": attention,
             "position_ids": (attention.cumsum(-1) - 1).clamp(min=0),
             "completion_mask": torch.tensor(cmask, device=device),
-            "old_logprobs": torch.tensor(old, dtype=torch.float32, device=device),
+            "sampler_logprobs": torch.tensor(sampler, dtype=torch.float32, device=device),
             "advantages": torch.tensor(adv, dtype=torch.float32, device=device),
             "width": torch.tensor(t_width)}
+
+
+def selective_logprobs(logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """log softmax(logits)[targets] without the full (B, T, V) log-softmax tensor: gather
+    the chosen tokens' logits and subtract the logsumexp (what TRL and verl do).
+
+    The full log-softmax keeps a second vocabulary-wide tensor alive for backward; here
+    autograd keeps only the input and a (B, T) result.
+    """
+    chosen = logits.gather(-1, targets[..., None]).squeeze(-1)
+    return chosen - torch.logsumexp(logits, dim=-1)
 
 
 def completion_logprobs(model: Any, batch: Mapping[str, torch.Tensor], temperature: float,
@@ -302,14 +317,17 @@ def completion_logprobs(model: Any, batch: Mapping[str, torch.Tensor], temperatu
     width = int(batch["width"])
     out = model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"],
                 position_ids=batch["position_ids"], logits_to_keep=width + 1, use_cache=False)
-    logits = out.logits[:, :-1, :].float() / temperature
+    logits = out.logits[:, :-1, :].float()  # one fp32 copy (a no-op view for fp32 logits)
+    if temperature != 1.0:
+        logits = logits / temperature
     targets = batch["input_ids"][:, -width:]
-    logp_all = torch.log_softmax(logits, dim=-1)
-    logp = logp_all.gather(-1, targets[..., None]).squeeze(-1)
+    logp = selective_logprobs(logits, targets)
     entropy = None
     if with_entropy:
         with torch.no_grad():
-            entropy = -(logp_all.exp() * logp_all).sum(-1)
+            detached = logits.detach()
+            probs = torch.softmax(detached, dim=-1)
+            entropy = torch.logsumexp(detached, dim=-1) - (probs * detached).sum(-1)
     return logp, entropy
 
 
@@ -508,6 +526,7 @@ class GRPOLearner:
             loaded = load_model(replace(model_cfg, device=str(self.device)))
         self.tokenizer = loaded.tokenizer
         self.model_cfg = replace(model_cfg, device=str(self.device))
+        self._loaded = loaded
         from trainer.precision import announce, report
 
         # Rollout workers resolve model.dtype=auto on their own node (and print it there);
@@ -636,9 +655,11 @@ class GRPOLearner:
         if self.source is None:
             from rollout_workers.pool import make_rollout_pool
 
+            # In process, the worker samples with this learner's model (one base in memory)
+            shared = replace(self._loaded, model=self.peft) if self.rc.num_workers == 0 else None
             self.source = make_rollout_pool(self.worker_spec(), self.rc.num_workers,
                                             self.rc.cpus_per_worker, self.cfg.get("ray"),
-                                            max_restarts=self.rc.max_restarts)
+                                            max_restarts=self.rc.max_restarts, shared=shared)
         return self.source
 
     def sync(self, *, check: bool = False) -> float:
@@ -677,8 +698,30 @@ class GRPOLearner:
         gen = {"max_new_tokens": self.gc.max_new_tokens}
         return max(max_new_tokens_for(self.tokenizer, t.expected_rows, gen) for t in tasks)
 
+    def loss_rows(self, rows: Sequence[Row]) -> list[Row]:
+        """The rows that need a forward and backward this update.
+
+        A row with advantage exactly 0 adds nothing to the surrogate's value or gradient;
+        when the KL term has no gradient either (``beta_kl`` 0, or one update starting at
+        the reference, where the k3 KL's gradient vanishes) it is left out. The loss
+        weights still divide by the whole batch's rows and tokens, so the update is the
+        same as with every row.
+        """
+        gc = self.gc
+        kl_inert = gc.beta_kl == 0 or (self._at_reference and gc.num_iterations == 1)
+        return [r for r in rows if r.advantage != 0.0] if kl_inert else list(rows)
+
     def learn(self, groups: Sequence[RolloutGroup], max_completion_length: int | None = None) -> dict[str, float]:
-        """One GRPO update (``num_iterations`` optimizer steps) on ``groups``; metrics."""
+        """One GRPO update (``num_iterations`` optimizer steps) on ``groups``; metrics.
+
+        The ratio's denominator is the learner's own log-prob of the sampled tokens before
+        this update (as TRL does), not the sampler's: the sampler may run another engine or
+        precision (fp32 workers against a bf16-autocast learner), and a ratio that is not 1
+        at the first pass would clip gradient away silently. At ``num_iterations`` 1 the
+        ratio is then exactly 1 and the gradient is the paper's A grad log p. The gap
+        between the two (``sampler/logp_abs_diff``, mean |difference| per token) is logged
+        as the check that sampler and learner see the same policy.
+        """
         gc = self.gc
         lag = check_versions(groups, self.version, gc.max_version_lag)
         t0 = time.perf_counter()
@@ -694,42 +737,56 @@ class GRPOLearner:
             metrics.update({"loss": 0.0, "kl": 0.0 if self._at_reference else float("nan"),
                             "entropy": float("nan"),
                             "clip_ratio/low_mean": 0.0, "clip_ratio/high_mean": 0.0,
-                            "ratio/mean": float("nan"), "grad_norm": 0.0,
+                            "ratio/mean": float("nan"), "sampler/logp_abs_diff": float("nan"),
+                            "rows/skipped": len(rows), "grad_norm": 0.0,
                             "lr": self.optimizer.param_groups[0]["lr"], "time/learn": 0.0,
                             "updated": 0})
             return metrics
         pad = self.tokenizer.pad_token_id
-        micro = [rows[k:k + gc.micro_batch] for k in range(0, len(rows), gc.micro_batch)]
+        active = self.loss_rows(rows)
+        micro = [active[k:k + gc.micro_batch] for k in range(0, len(active), gc.micro_batch)]
         batches = [collate_rows(m, pad, self.device) for m in micro]
-        refs = [self.reference_logprobs(b) for b in batches]
-        total_rows = len(rows)
+        # The reference forward only where the KL term counts and the policy has moved off
+        # the reference; at the reference the policy's own first-pass log-probs are it.
+        use_kl = gc.beta_kl != 0
+        refs: list[torch.Tensor | None] = [
+            self.reference_logprobs(b) if use_kl and not self._at_reference else None for b in batches]
+        olds: list[torch.Tensor | None] = [None] * len(batches)
+        total_rows = len(rows)  # loss weights: over the whole batch, skipped rows included
         total_tokens = float(sum(len(r.completion_ids) for r in rows))
+        seen_tokens = float(sum(len(r.completion_ids) for r in active))
         max_len = max_completion_length or max(len(r.completion_ids) for r in rows)
         sums = Counter()
         lr = self.optimizer.param_groups[0]["lr"]
         grad_norm = 0.0
         for it in range(gc.num_iterations):
-            for batch, ref in zip(batches, refs, strict=True):
+            for k, batch in enumerate(batches):
                 mask = batch["completion_mask"]
                 tokens = float(mask.sum())
                 with self.accelerator.autocast():
                     logp, entropy = completion_logprobs(self.model, batch, gc.temperature,
                                                         with_entropy=it == 0)
-                out = policy_loss(logp, batch["old_logprobs"], batch["advantages"], mask,
-                                  ref_logp=ref, beta=gc.beta_kl, epsilon=gc.epsilon,
+                if it == 0:  # the policy before this update: the ratio's denominator
+                    olds[k] = logp.detach()
+                    if use_kl and self._at_reference:
+                        refs[k] = olds[k]
+                out = policy_loss(logp, olds[k], batch["advantages"], mask,
+                                  ref_logp=refs[k], beta=gc.beta_kl, epsilon=gc.epsilon,
                                   epsilon_high=gc.epsilon_high, loss_type=gc.loss_type,
                                   max_completion_length=max_len)
                 w = _micro_weight(gc.loss_type, len(mask), tokens, total_rows, total_tokens)
                 self.accelerator.backward(out.loss * w)
                 sums["loss"] += float(out.loss.detach()) * w / gc.num_iterations
-                sums["clip_low"] += out.clip_low * tokens / (total_tokens * gc.num_iterations)
-                sums["clip_high"] += out.clip_high * tokens / (total_tokens * gc.num_iterations)
-                if it == 0:
-                    with torch.no_grad():
-                        d = logp.detach()
-                        sums["kl"] += float((k3_kl(d, ref) * mask).sum())
+                sums["clip_low"] += out.clip_low * tokens / (seen_tokens * gc.num_iterations)
+                sums["clip_high"] += out.clip_high * tokens / (seen_tokens * gc.num_iterations)
+                with torch.no_grad():
+                    d = logp.detach()
+                    sums["ratio"] += float((torch.exp(d - olds[k]) * mask).sum()) / gc.num_iterations
+                    if it == 0:
+                        if refs[k] is not None:
+                            sums["kl"] += float((k3_kl(d, refs[k]) * mask).sum())
                         sums["entropy"] += float((entropy * mask).sum())
-                        sums["ratio"] += float((torch.exp(d - batch["old_logprobs"]) * mask).sum())
+                        sums["gap"] += float(((d - batch["sampler_logprobs"]).abs() * mask).sum())
             lr = self.optimizer.param_groups[0]["lr"]
             if gc.max_grad_norm > 0:
                 grad_norm = float(self.accelerator.clip_grad_norm_(self.params, gc.max_grad_norm))
@@ -739,12 +796,16 @@ class GRPOLearner:
             self.optimizer.step()
             self.scheduler.step()
             self.optimizer.zero_grad(set_to_none=True)
+        # kl: 0 at the reference, not measured (NaN) when beta_kl is 0 (no reference forward)
+        kl = 0.0 if self._at_reference else (sums["kl"] / seen_tokens if use_kl else float("nan"))
         self.version += 1
         self._at_reference = False
-        metrics.update({"loss": sums["loss"], "kl": sums["kl"] / total_tokens,
-                        "entropy": sums["entropy"] / total_tokens,
+        metrics.update({"loss": sums["loss"], "kl": kl,
+                        "entropy": sums["entropy"] / seen_tokens,
                         "clip_ratio/low_mean": sums["clip_low"], "clip_ratio/high_mean": sums["clip_high"],
-                        "ratio/mean": sums["ratio"] / total_tokens, "grad_norm": grad_norm, "lr": lr,
+                        "ratio/mean": sums["ratio"] / seen_tokens,
+                        "sampler/logp_abs_diff": sums["gap"] / seen_tokens,
+                        "rows/skipped": total_rows - len(active), "grad_norm": grad_norm, "lr": lr,
                         "time/learn": time.perf_counter() - t0, "updated": 1})
         return metrics
 
