@@ -134,7 +134,8 @@ def test_loss_equals_a_hand_computation(files, tiny):
     assert count == n == sum(len(e.completion_ids) for e in examples[:2])
     assert float(total) == pytest.approx(hand, rel=1e-5)
 
-    # sft.structure_weight: line ends and the end of turn weigh w, every other token 1
+    # sft.structure_weight: the token after a line break (another row's first digit, or the
+    # end of turn) weighs w, every other token 1
     from trainer.models import newline_tables, stop_token_ids
     from trainer.sft_data import structure_weights
 
@@ -142,15 +143,19 @@ def test_loss_equals_a_hand_computation(files, tiny):
     weighted, count_w = completion_loss_sum(logits, batch["labels"], structure_weights(tok, 3.0))
     counts = newline_tables(tok)[0]
     stops = set(stop_token_ids(tok))
-    hand_w, structural = 0.0, 0
+    hand_w, decisions, stop_weights = 0.0, 0, []
     for b, ex in enumerate(examples[:2]):
         logp = torch.log_softmax(logits[b].double(), dim=-1)
         for t in range(len(ex.prompt_ids), len(ex)):
-            tid = ex.input_ids[t]
-            w = 3.0 if (counts[tid] > 0 or tid in stops) else 1.0
-            structural += w == 3.0
+            tid, before = ex.input_ids[t], ex.input_ids[t - 1]
+            first = t == len(ex.prompt_ids)  # its predecessor is the prompt's: weight 1
+            w = 3.0 if (not first and counts[before] > 0) else 1.0
+            decisions += w == 3.0
+            if tid in stops:
+                stop_weights.append(w)
             hand_w -= w * float(logp[t - 1, tid])
-    assert structural >= 2 and count_w == n  # rows end in newlines; the turn ends once
+    # every row after the first is a decision, and so is each end of turn (after the last row)
+    assert decisions >= 4 and count_w == n and stop_weights == [3.0, 3.0]
     assert float(weighted) == pytest.approx(hand_w, rel=1e-5)
 
 

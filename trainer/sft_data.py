@@ -147,7 +147,10 @@ def completion_loss_sum(logits: torch.Tensor, labels: torch.Tensor,
 
     Token t is predicted from the logits at t - 1; labels -100 contribute nothing.
     ``token_weights`` (one weight per vocabulary id, see :func:`structure_weights`) scales
-    each labelled token's NLL by the weight of its id; the count stays the token count.
+    each labelled token's NLL by the weight of the labelled token *before* it (1 for the
+    first completion token): a table that marks line breaks thus weighs the token that
+    follows each break, where the model decides between another row and the end of the
+    turn. The count stays the token count.
     """
     shift_logits = logits[:, :-1, :].float()
     shift_labels = labels[:, 1:]
@@ -156,26 +159,31 @@ def completion_loss_sum(logits: torch.Tensor, labels: torch.Tensor,
         ignore_index=IGNORE, reduction="none")
     flat = shift_labels.reshape(-1)
     if token_weights is not None:
-        weights = token_weights.to(per_token.device, per_token.dtype)[flat.clamp(min=0)]
+        previous = labels[:, :-1].reshape(-1)  # the token each label follows (IGNORE: prompt)
+        table = token_weights.to(per_token.device, per_token.dtype)
+        weights = torch.where(previous == IGNORE, torch.ones_like(per_token),
+                              table[previous.clamp(min=0)])
         per_token = per_token * torch.where(flat == IGNORE, torch.zeros_like(weights), weights)
     return per_token.sum(), int((shift_labels != IGNORE).sum())
 
 
 def structure_weights(tokenizer, weight: float) -> torch.Tensor | None:
-    """Per-vocabulary loss weights: ``weight`` on tokens that end a line or the turn, else 1.
+    """Per-vocabulary weights: ``weight`` on tokens that hold a line break, else 1.
 
     The row count is what a small model gets wrong (it writes the rows' shape but not how
-    many): the tokens that decide it are the newlines and the end of turn, a few percent
-    of the completion. None for weight 1 (the plain loss).
+    many). The choice is made by the token right after each row's line break: the first
+    digit of another row, or the end of turn. :func:`completion_loss_sum` applies this
+    table to the token *after* a marked one, so both sides of that choice weigh the same
+    (weighting the end-of-turn token alone would teach only "stop", and the line breaks
+    themselves are never in doubt). None for weight 1 (the plain loss).
     """
     if weight == 1.0:
         return None
-    from trainer.models import newline_tables, stop_token_ids
+    from trainer.models import newline_tables
 
     counts, _, _ = newline_tables(tokenizer)
     table = torch.ones(len(counts), dtype=torch.float32)
     table[counts > 0] = float(weight)
-    table[[i for i in stop_token_ids(tokenizer) if i < len(table)]] = float(weight)
     return table
 
 

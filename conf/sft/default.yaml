@@ -26,7 +26,7 @@ base_dtype: auto           # storage dtype of the frozen base weights: auto (mod
 mixed_precision: auto      # auto (bf16 where bf16 is fast: a GPU with bf16, a CPU with AMX / AVX512_BF16; else no; trainer/precision.py) | no | bf16 | fp16 (GPU only)
 seed: 0                    # seed of LoRA init, data order (a permutation per epoch), dropout
 threads: 2                 # torch CPU threads (torch.set_num_threads); 0: leave torch's default
-structure_weight: 1.0      # loss weight of the tokens that end a line or the turn (they decide the row count); 1: the plain loss
+structure_weight: 1.0      # loss weight of the token after each line break (another row or the end of turn: the row-count decision); 1: the plain loss
 failure_notes: false       # true: failure-driven SFT (notes from the current model after each epoch); false: plain LoRA SFT
 notes_max_prompts: null    # re-answer at most this many training prompts per refresh (a seeded subset; null: all)
 notes_batch_size: 8        # sequences per generate call in the refresh
