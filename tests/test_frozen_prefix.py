@@ -130,3 +130,31 @@ def test_init_adapter_starts_from_its_weights_and_notes_come_first(files, tmp_pa
         train(_cfg(files, tmp_path / "bad", "sft.lora_r=8", f"sft.init_adapter={plain.adapter}"))
     with pytest.raises(SFTError, match="not a LoRA adapter folder"):
         train(_cfg(files, tmp_path / "bad2", f"sft.init_adapter={tmp_path}"))
+
+
+def test_a_saved_cache_loads_the_same_states_and_refuses_another_layer(top2, tmp_path):
+    seqs = [[5, 9, 2, 7], [3, 3, 8], [1, 2, 3, 4, 5, 6]]
+    prefix = FrozenPrefix(top2, 2)
+    prefix.prepare(seqs)
+    path = tmp_path / "cache.safetensors"
+    prefix.save(path)
+    again = FrozenPrefix(top2, 2)
+    assert again.load(path) == 3 and again.computed == 0
+    assert torch.equal(again.embeds(seqs), prefix.embeds(seqs)) and again.computed == 0  # nothing recomputed
+    assert FrozenPrefix(top2, 1).load(path) == 0  # states entering another layer: not these
+    assert FrozenPrefix(top2, 2).load(tmp_path / "missing.safetensors") == 0
+
+
+def test_a_branch_reuses_the_trunks_frozen_states_and_ends_bit_for_bit(files, tmp_path, capsys):
+    from safetensors.torch import load_file
+
+    extra = ("sft.epochs=2", "sft.checkpoint_keep=3", "sft.lora_layers=1", "sft.frozen_cache=true")
+    trunk = train(_cfg(files, tmp_path / "trunk", *extra, "sft.save_frozen_cache=true"))
+    assert (tmp_path / "trunk" / "frozen_cache.safetensors").is_file()
+    capsys.readouterr()
+    branch = train(_cfg(files, tmp_path / "branch", *extra, f"sft.branch_from={tmp_path / 'trunk'}",
+                        "sft.branch_epoch=1"))
+    assert "frozen-layer states reused" in capsys.readouterr().out
+    a = load_file(str(trunk.adapter / "adapter_model.safetensors"))
+    b = load_file(str(branch.adapter / "adapter_model.safetensors"))
+    assert all(torch.equal(a[k], b[k]) for k in a)

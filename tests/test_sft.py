@@ -219,6 +219,41 @@ def test_resume_matches_the_uninterrupted_run(files, tmp_path):
     assert [int(r.split(",")[0]) for r in rows] == [1, 2, 3, 4]
 
 
+def test_a_branch_continues_the_run_exactly_and_failure_notes_take_over(files, tmp_path):
+    """sft.branch_from=RUN sft.branch_epoch=E starts from RUN's checkpoint at epoch E: without
+    notes it ends with RUN's own adapter bit for bit; with notes it refreshes them first."""
+    from safetensors.torch import load_file
+
+    extra = ("sft.epochs=3", "sft.checkpoint_keep=4")
+    trunk = train(_cfg(files, tmp_path / "trunk", *extra))
+    same = train(_cfg(files, tmp_path / "same", *extra, f"sft.branch_from={tmp_path / 'trunk'}",
+                      "sft.branch_epoch=2"))
+    a = load_file(str(trunk.adapter / "adapter_model.safetensors"))
+    b = load_file(str(same.adapter / "adapter_model.safetensors"))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    steps = [int(r.split(",")[0]) for r in (tmp_path / "same" / "log.csv").read_text().splitlines()[1:]]
+    assert steps == [5, 6] and same.step == trunk.step == 6  # 4 examples, 2 per step: 2 steps an epoch
+    fd = train(_cfg(files, tmp_path / "fd", *extra, f"sft.branch_from={tmp_path / 'trunk'}",
+                    "sft.branch_epoch=1", "sft.failure_notes=true", "sft.notes_max_prompts=1"))
+    stats = json.loads((tmp_path / "fd" / "notes" / "stats.json").read_text())
+    assert fd.finished and [s["epoch"] for s in stats] == [0, 1] and stats[0]["step"] == 2
+    c = load_file(str(fd.adapter / "adapter_model.safetensors"))
+    assert any(not torch.equal(a[k], c[k]) for k in a)
+    # refused, naming the problem
+    bad = [(("sft.lr=0.02",), r"its sft.lr is 0.01, this run's 0.02"),
+           (("sft.epochs=4",), r"its sft.epochs is 3, this run's 4"),
+           (("sft.branch_epoch=7",), r"no checkpoint at the start of epoch 7 \(it has epochs \[1, 2, 3\]")]
+    for more, match in bad:
+        over = dict.fromkeys(["sft.branch_epoch=1"])
+        args = [*extra, f"sft.branch_from={tmp_path / 'trunk'}", *over, *more]
+        with pytest.raises(SFTError, match=match):
+            train(_cfg(files, tmp_path / "bad", *args))
+    with pytest.raises(SFTError, match="sft.branch_epoch"):
+        SFTConfig.from_cfg({"branch_from": str(tmp_path / "trunk")})
+    with pytest.raises(SFTError, match="no checkpoints/ folder"):
+        train(_cfg(files, tmp_path / "bad2", f"sft.branch_from={tmp_path}", "sft.branch_epoch=1"))
+
+
 def test_notes_from_planted_answers(files, tiny, monkeypatch):
     """A planted failing answer yields its waypoint index and type; an unparseable one its reason."""
     from trainer import models
@@ -327,9 +362,50 @@ def test_bf16_base_keeps_fp32_lora_and_notes_skip_cpu_autocast(files, tmp_path, 
         SFTConfig.from_cfg({"notes_autocast": "maybe"})
 
 
+def test_notes_every_refreshes_after_every_nth_epoch(files, tmp_path, monkeypatch):
+    """sft.notes_every=2 over 5 epochs: notes after epochs 1 and 3 (never after the last
+    without notes_final); the default refreshes after epochs 0-3."""
+    from trainer import sft as sft_mod
+
+    real = sft_mod.refresh_notes
+    for every, expected in ((2, [1, 3]), (1, [0, 1, 2, 3])):
+        calls = []
+
+        def spy(*args, **kwargs):
+            calls.append(1)
+            return real(*args, **kwargs)
+
+        monkeypatch.setattr(sft_mod, "refresh_notes", spy)
+        out = tmp_path / f"every{every}"
+        result = train(_cfg(files, out, "sft.epochs=5", "sft.failure_notes=true", "sft.notes_max_prompts=1",
+                            f"sft.notes_every={every}"))
+        stats = json.loads((out / "notes" / "stats.json").read_text())
+        assert result.finished and len(calls) == len(expected)
+        assert [s["epoch"] for s in stats] == expected
+    with pytest.raises(SFTError, match="sft.notes_every=0: must be >= 1"):
+        SFTConfig.from_cfg({"notes_every": 0})
+
+
 def test_cli_needs_data_and_rejects_bad_settings(files, tmp_path):
     from geomjax.cli import main
 
     assert main(["sft", f"out={tmp_path}"]) == 2
     assert main(["sft", f"data={files['data']}", f"out={tmp_path}", "sft.schedule=wavy"]) == 2
     assert main(["sft", f"data={files['data']}", f"out={tmp_path}", "sft.failure_notes=yes"]) == 2
+
+
+def test_notes_dropout_drops_a_seeded_share_of_the_notes_each_epoch(files, tmp_path):
+    from trainer.sft import epoch_notes
+
+    notes = [f"note {i}" if i % 3 else None for i in range(3000)]
+    kept = [epoch_notes(notes, 0, e, 0.5) for e in range(2)]
+    shown = [sum(n is not None for n in k) for k in kept]
+    assert all(900 < s < 1100 for s in shown)  # 2000 notes, about half dropped
+    assert all(k[i] is None for k in kept for i in range(0, 3000, 3))  # no note appears from nothing
+    assert kept[0] != kept[1] and kept[0] == epoch_notes(notes, 0, 0, 0.5)  # per epoch, seeded
+    assert epoch_notes(notes, 0, 0, 0.0) == notes
+    result = train(_cfg(files, tmp_path / "drop", "sft.epochs=3", "sft.failure_notes=true",
+                        "sft.notes_dropout=0.5"))
+    assert result.finished
+    with pytest.raises(SFTError, match="sft.notes_dropout=1.0: must be in"):
+        SFTConfig.from_cfg({"notes_dropout": 1.0})

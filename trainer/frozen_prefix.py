@@ -21,8 +21,10 @@ call (never left swapped: a ``finally`` restores them). It needs a Llama-style m
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -127,6 +129,40 @@ class FrozenPrefix:
         missing = list(dict.fromkeys(k for k in keys if k not in self._cache))
         if missing:
             self._compute(missing)
+
+    def identity(self) -> dict[str, str]:
+        """What the cached states depend on besides the token ids: model, dtype, layer."""
+        config = getattr(self.model, "config", None)
+        param = next(self.model.parameters())
+        return {"model": str(getattr(config, "_name_or_path", "")), "dtype": str(param.dtype),
+                "hidden": str(getattr(config, "hidden_size", "")), "first": str(self.first)}
+
+    def save(self, path: str | Path) -> None:
+        """Write the cache (safetensors; the token ids in the metadata) for a later run of the
+        same model to :meth:`load` (a branch of this run: ``sft.branch_from``)."""
+        from safetensors.torch import save_file
+
+        keys = list(self._cache)
+        tensors = {f"s{i}": self._cache[k].contiguous().cpu() for i, k in enumerate(keys)}
+        save_file(tensors, str(path), metadata={**self.identity(), "keys": json.dumps([list(k) for k in keys])})
+
+    def load(self, path: str | Path) -> int:
+        """Cached states from :meth:`save`; 0 (nothing loaded) when the file is missing or
+        was written for another model, dtype or layer. Returns how many were loaded."""
+        from safetensors import safe_open
+
+        path = Path(path)
+        if not path.is_file():
+            return 0
+        device = next(self.model.parameters()).device
+        with safe_open(str(path), framework="pt") as handle:
+            meta = handle.metadata() or {}
+            if any(meta.get(k) != v for k, v in self.identity().items()):
+                return 0
+            keys = json.loads(meta["keys"])
+            for i, key in enumerate(keys):
+                self._cache[tuple(int(t) for t in key)] = handle.get_tensor(f"s{i}").to(device)
+        return len(keys)
 
     @contextmanager
     def top_only(self) -> Iterator[None]:

@@ -6,7 +6,8 @@ attention and MLP projections; only they train, with a completion-only loss
 GPU, or ``accelerate launch`` for data parallel on several GPUs (each process takes its
 slice of every global batch).
 
-Failure-driven mode (``sft.failure_notes=true``): after each epoch the current model
+Failure-driven mode (``sft.failure_notes=true``): after each epoch (or every
+``sft.notes_every``-th) the current model
 answers the training prompts (greedy, batched, :func:`trainer.models.generate_detailed`),
 the shared scorer (:mod:`trainer.scoring`) parses, densifies and verifies the answers,
 and each example's note for the next epoch becomes :meth:`ScoredAnswer.note`: the first
@@ -68,6 +69,8 @@ class SFTConfig:
     lora_layers: int | None = None
     frozen_cache: bool = True
     init_adapter: str | None = None
+    branch_from: str | None = None
+    branch_epoch: int | None = None
     lr: float = 2.0e-4
     weight_decay: float = 0.0
     betas: tuple[float, ...] = (0.9, 0.999)
@@ -93,6 +96,9 @@ class SFTConfig:
     notes_batch_size: int = 8
     notes_autocast: bool | str = "auto"
     notes_final: bool = False
+    notes_every: int = 1
+    notes_dropout: float = 0.0
+    save_frozen_cache: bool = False
     checkpoint_every: int = 0
     checkpoint_keep: int = 2
     log_every: int = 1
@@ -127,6 +133,13 @@ class SFTConfig:
             (self.notes_max_prompts is None or self.notes_max_prompts >= 1, "notes_max_prompts",
              "null or >= 1"),
             (self.notes_batch_size >= 1, "notes_batch_size", "must be >= 1"),
+            (self.notes_every >= 1, "notes_every", "must be >= 1 (1: after every epoch)"),
+            (0 <= self.notes_dropout < 1, "notes_dropout", "must be in [0, 1) (0: every note shown)"),
+            ((self.branch_from is None) == (self.branch_epoch is None), "branch_epoch",
+             "sft.branch_from=RUN and sft.branch_epoch=E go together"),
+            (self.branch_epoch is None or self.branch_epoch >= 1, "branch_epoch", "must be >= 1"),
+            (not (self.branch_from and self.init_adapter), "branch_from",
+             "a branch starts from the run's checkpoint: leave sft.init_adapter null"),
             (self.notes_autocast in (True, False, "auto"), "notes_autocast", "true, false or auto"),
             (self.checkpoint_every >= 0 and self.checkpoint_keep >= 1, "checkpoint_every",
              "checkpoint_every >= 0 and checkpoint_keep >= 1"),
@@ -191,6 +204,54 @@ def load_init_adapter(model: Any, sc: SFTConfig) -> None:
                        f"(missing {missing[:2]}, unexpected {list(result.unexpected_keys)[:2]})")
 
 
+FROZEN_CACHE_FILE = "frozen_cache.safetensors"  # sft.save_frozen_cache: a branch of the run reuses it
+
+# What fixes a run's shapes, data order and learning-rate schedule: a branch must agree on all.
+BRANCH_FIELDS = ("lora_r", "lora_alpha", "lora_dropout", "target_modules", "lora_layers", "lr", "betas",
+                 "weight_decay", "schedule", "warmup_steps", "warmup_ratio", "batch_size", "grad_accum",
+                 "epochs", "max_steps", "max_length", "limit", "seed")
+
+
+def branch_checkpoint(sc: SFTConfig, total_steps: int) -> Path:
+    """The checkpoint of run ``sft.branch_from`` at the start of epoch ``sft.branch_epoch``.
+
+    Branching lets failure-driven SFT share the first epochs of a plain run (trained once)
+    and take over at an epoch boundary with the same optimizer state, schedule and data
+    order: the two rows differ only in what the notes change. Refused, naming the field,
+    when the runs' shapes, data order or schedule differ.
+    """
+    run = Path(str(sc.branch_from)).expanduser()
+    root = run / "checkpoints"
+    if not root.is_dir():
+        raise SFTError(f"sft.branch_from={run}: no checkpoints/ folder (an `narrowpass sft` run's out=)")
+    found: dict[int, tuple[Path, dict]] = {}
+    for path in sorted(root.glob("step-*")):
+        marker = path / ckpt.MARKER
+        if not marker.is_file():
+            continue
+        state = json.loads(marker.read_text())
+        if int(state.get("window", -1)) == 0:
+            found[int(state["epoch"])] = (path, state)
+    if sc.branch_epoch not in found:
+        raise SFTError(f"sft.branch_from={run}: no checkpoint at the start of epoch {sc.branch_epoch} "
+                       f"(it has epochs {sorted(found)}; run it with sft.checkpoint_keep >= "
+                       "its epochs - branch_epoch + 1)")
+    path, state = found[int(sc.branch_epoch)]
+    theirs = dict(state.get("sft") or {})
+    mine = asdict(sc)
+    for key in BRANCH_FIELDS:
+        a, b = theirs.get(key), mine[key]
+        if isinstance(a, (list, tuple)) or isinstance(b, (list, tuple)):
+            a, b = list(a or []), list(b or [])
+        if a != b:
+            raise SFTError(f"sft.branch_from={run}: its sft.{key} is {theirs.get(key)!r}, this run's "
+                           f"{mine[key]!r} (a branch keeps the shapes, data order and schedule)")
+    if int(state.get("total_steps", -1)) != int(total_steps):
+        raise SFTError(f"sft.branch_from={run}: it runs {state.get('total_steps')} steps, this run "
+                       f"{total_steps} (the same data file and sft.limit?)")
+    return path
+
+
 def lora_target_names(model: Any, targets: Sequence[str]) -> list[str]:
     """Full names of the Linear modules whose last name part is in ``targets``."""
     names = [n for n, m in model.named_modules()
@@ -242,6 +303,21 @@ class LRSchedule:
         if self.kind == "linear":
             return max(0.0, 1.0 - progress)
         return 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def epoch_notes(notes: Sequence[str | None], seed: int, epoch: int, dropout: float) -> list[str | None]:
+    """The notes epoch ``epoch`` trains with: each dropped with probability ``dropout``, drawn
+    from (seed, epoch) alone (so a resumed run draws the same).
+
+    Notes go to the prompts the model failed on, and at this scale those are mostly the
+    longer answers (a 3-opening scene answered with 6 rows): trained only with a note in
+    front, the long answer becomes tied to the note, which evaluation never shows. A noted
+    example that also trains without its note keeps the answer tied to the scene.
+    """
+    if dropout <= 0:
+        return list(notes)
+    draws = np.random.default_rng([int(seed), int(epoch), 0x6E6F7465]).random(len(notes))
+    return [None if note is not None and draw < dropout else note for note, draw in zip(notes, draws)]
 
 
 def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
@@ -471,6 +547,16 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
             examples, dropped = build_examples(tokenizer, prompts, demos, notes, sc.max_length,
                                                sc.on_truncate)
             accelerator.print(f"resumed from {last} (step {step}, epoch {epoch}, window {window})")
+    branched = False
+    if sc.branch_from and step == 0 and epoch == 0 and window == 0:  # (a resumed branch has its own)
+        point = branch_checkpoint(sc, total)
+        weights, state = ckpt.load(point, optimizer=optimizer, scheduler=scheduler)
+        load_trainable(accelerator.unwrap_model(model), weights)
+        step, epoch, window = int(state["step"]), int(state["epoch"]), int(state["window"])
+        notes = list(state["notes"])
+        examples, dropped = build_examples(tokenizer, prompts, demos, notes, sc.max_length, sc.on_truncate)
+        branched = True
+        accelerator.print(f"sft: branched from {point} (step {step}, epoch {epoch})")
     main = accelerator.is_main_process
     log = TrainLog(out, LOG_COLUMNS, resume_step=step) if main else None
     # Generation under CPU bf16 autocast re-casts the fp32 weights at every decoded token:
@@ -513,6 +599,11 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
         first = num_layers(unwrapped) - min(sc.lora_layers, num_layers(unwrapped))
         if first > 0:
             prefix = FrozenPrefix(unwrapped, first)
+            if sc.branch_from:  # the trunk's states of the same sequences (sft.save_frozen_cache)
+                reused = prefix.load(Path(str(sc.branch_from)).expanduser() / FROZEN_CACHE_FILE)
+                if reused and main:
+                    accelerator.print(f"sft: {reused} frozen-layer states reused from {sc.branch_from}")
+
     def refresh(after_epoch: int) -> list:
         """Re-answer the refresh prompts with the current model; new notes, new examples.
         ``after_epoch`` -1: before training (a run that starts from sft.init_adapter)."""
@@ -552,9 +643,15 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
     if sc.init_adapter and sc.failure_notes and step == 0 and epoch == 0 and window == 0 \
             and not history:
         examples = refresh(-1)  # the starting model's own failures are the first notes
+    if branched and sc.failure_notes:
+        examples = refresh(epoch - 1)  # the branch point's own failures are the first notes
     steps_this_call = 0
     finished = True
     while epoch < sc.epochs and (sc.max_steps is None or step < sc.max_steps):
+        if sc.failure_notes and sc.notes_dropout > 0:  # this epoch's notes, some dropped
+            examples, _ = build_examples(tokenizer, prompts, demos,
+                                         epoch_notes(notes, sc.seed, epoch, sc.notes_dropout),
+                                         sc.max_length, sc.on_truncate)
         windows = epoch_windows(len(examples), sc, epoch, world, rank)
         if prefix is not None:  # the frozen layers' states of this epoch's sequences, once
             t_cache, before = time.perf_counter(), prefix.computed
@@ -610,8 +707,10 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
             break
         if window < len(windows):  # max_steps reached mid-epoch
             break
-        # end of epoch: refresh the notes (failure-driven), then checkpoint
-        if sc.failure_notes and (epoch < sc.epochs - 1 or sc.notes_final) \
+        # end of epoch: refresh the notes (failure-driven; every notes_every-th epoch), then checkpoint
+        last = epoch == sc.epochs - 1
+        due = (epoch + 1) % sc.notes_every == 0
+        if sc.failure_notes and ((due and not last) or (last and sc.notes_final)) \
                 and (sc.max_steps is None or step < sc.max_steps or sc.notes_final):
             examples = refresh(epoch)
         epoch += 1
@@ -627,6 +726,8 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
         adapter = out / "adapter"
         if main:
             unwrapped.save_pretrained(str(adapter), safe_serialization=True)
+            if prefix is not None and sc.save_frozen_cache:
+                prefix.save(out / FROZEN_CACHE_FILE)
     accelerator.wait_for_everyone()
     summary = {"step": step, "epochs": epoch, "finished": finished, "examples": len(demos),
                "dropped": dropped_by_epoch, "notes": history,

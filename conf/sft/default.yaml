@@ -6,7 +6,10 @@ lora_dropout: 0.05         # dropout on the LoRA input (0: off; deterministic by
 target_modules: [q_proj, k_proj, v_proj, o_proj, gate_proj, up_proj, down_proj]  # attention and MLP projections
 lora_layers: null          # LoRA on the last N decoder layers only (null: every layer); backward stops at the first adapted layer
 frozen_cache: true         # with lora_layers: cache the hidden states entering the first adapted layer once per sequence (exact: the layers below are frozen); one process only
+save_frozen_cache: false   # write those states to out/frozen_cache.safetensors when the run ends (a branch of it, sft.branch_from, reuses them: ~40 s for 60 demonstrations on 2 cores)
 init_adapter: null         # start from this LoRA adapter folder (same r / targets / layers), e.g. failure-driven SFT continuing a plain SFT run; with failure_notes its first notes come before training
+branch_from: null          # another sft run folder: start from its checkpoint at the start of epoch branch_epoch (weights, Adam state, schedule, data order), e.g. failure-driven SFT sharing a plain run's first epochs; shapes and schedule must match
+branch_epoch: null         # the epoch of branch_from to start at (its run needs sft.checkpoint_keep large enough to keep it)
 lr: 2.0e-4                 # peak learning rate (AdamW)
 weight_decay: 0.0          # AdamW weight decay on the LoRA weights
 betas: [0.9, 0.999]        # AdamW betas
@@ -32,6 +35,8 @@ notes_max_prompts: null    # re-answer at most this many training prompts per re
 notes_batch_size: 8        # sequences per generate call in the refresh
 notes_autocast: auto       # refresh generation under the training autocast: auto (GPU yes, CPU no) | true | false. CPU, LoRA model, 2 threads, 4 answers: 22 s with autocast, 12 s without
 notes_final: false         # also refresh after the last epoch (statistics of the final model; its notes train nothing)
+notes_every: 1             # refresh the notes after every N-th epoch (1: each epoch, as the paper; 2 halves the refresh time of a many-epoch CPU run)
+notes_dropout: 0.0         # each epoch, train each noted example without its note with this probability (0: the paper; the notes select the failed, mostly long answers, and evaluation shows no note)
 checkpoint_every: 0        # also checkpoint every N optimizer steps (0: at the end of each epoch only)
 checkpoint_keep: 2         # checkpoints kept (the newest)
 log_every: 1               # optimizer steps per CSV / TensorBoard row
