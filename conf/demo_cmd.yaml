@@ -10,9 +10,12 @@ policies: [straight, prm_subgoal, opening_centres, opening_best_heading]  # plan
 llm_rows: true           # the model rows: base SmolLM2, plain SFT, failure-driven SFT, + GRPO (false: planners only)
 llm_scenes: null         # model rows on the first N evaluation scenes (null: all of them)
 llm_batch: 30            # scenes per generate call in the model rows' evaluation (30: all in one; 8 was 1.3x slower)
-sft_epochs: 4            # plain SFT: sft=cpu for this many epochs over n_train demonstrations (0: no trained rows)
-failure_driven: true     # failure-driven SFT: the same sft=cpu run with the verifier's notes (false: skip). Continuing the plain adapter instead (sft.init_adapter, 1 epoch, fresh Adam) lost parse: 95% -> 45% at lr 1e-3, 85% at 5e-5
+sft_epochs: 8            # plain SFT: sft=cpu (batch 2) for this many epochs over n_train demonstrations (0: no trained rows)
+failure_driven: true     # failure-driven SFT: the same sft=cpu run with the verifier's notes (false: skip). Continuing the finished plain adapter with a fresh Adam (sft.init_adapter) lost parse: 95% -> 45% at lr 1e-3
+fd_branch_epoch: 5       # failure-driven SFT branches from the plain run after this many epochs (sft.branch_from: same weights, Adam state, schedule, data order and frozen-layer states; the shared epochs are trained once); 0: from scratch (~6 min more here)
 sft_note_prompts: 4      # training prompts the failure-driven run re-answers after each epoch (sft=cpu's 4)
+sft_notes_every: 2       # refresh the notes every N epochs (each refresh ~35 s here: 4 greedy answers)
+sft_notes_dropout: 0.5   # each epoch a note is left out with this probability (sft.notes_dropout): branched at epoch 4 without it, fd-sft parsed 85% of ID scenes against plain SFT's 100%
 grpo_steps: 2            # GRPO steps (grpo=cpu: 2 Ray workers, G=4) on the last SFT adapter (0: skip)
 llm_prompt: compact      # prompt of every model row: SFT, GRPO and their evaluation (compact: ~1/4 of the default's tokens)
 figures: 1               # best / worst scenes drawn per policy

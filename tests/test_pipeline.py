@@ -52,6 +52,19 @@ def test_demo_stages_leave_precision_to_the_hardware_and_chain_the_adapters(tmp_
     fd = next(a for a in argvs if a[0] == "sft" and "sft.failure_notes=true" in a)
     plain = next(a for a in argvs if a[0] == "sft" and "sft.failure_notes=true" not in a)
     assert [x for x in fd if x.startswith("sft.epochs=")] == [x for x in plain if x.startswith("sft.epochs=")]
+    # failure-driven SFT branches from the plain run, which keeps the checkpoint it starts from
+    branch = int(cfg.fd_branch_epoch)
+    assert f"sft.branch_from={tmp_path / 'runs' / 'sft'}" in fd and f"sft.branch_epoch={branch}" in fd
+    assert f"sft.checkpoint_keep={int(cfg.sft_epochs) - branch + 1}" in plain
+    scratch = [a for s in demo_stages(compose("demo_cmd", [f"out={tmp_path}", "fd_branch_epoch=0"]))[0]
+               for a in s.commands if a[0] == "sft"]
+    assert not any(x.startswith(("sft.branch", "sft.checkpoint_keep")) for a in scratch for x in a)
+    import pytest
+
+    from geomjax.errors import UsageError
+
+    with pytest.raises(UsageError, match="fd_branch_epoch=8: 0 .* or an epoch inside the plain run's 8"):
+        demo_stages(compose("demo_cmd", [f"out={tmp_path}", "fd_branch_epoch=8", "sft_epochs=8"]))
     grpo = next(a for a in argvs if a[0] == "grpo")
     assert f"adapter={tmp_path / 'runs' / 'fd-sft' / 'adapter'}" in grpo
     evals = [a for a in argvs if a[:2] == ["eval", "policy=llm"]]

@@ -9,8 +9,9 @@ CPU without fast bf16 (``demo_cmd.yaml``; every stage prints its elapsed time, a
 2. the Table-1 evaluation (``narrowpass eval -m``) of the planners and heuristics on every
    evaluation scene;
 3. plain LoRA SFT (``sft=cpu``: LoRA on the top layers, the frozen layers cached), then
-   failure-driven SFT continuing that adapter (``sft.init_adapter``: the verifier's notes
-   before each epoch), then GRPO on it (``grpo=cpu``: two Ray rollout workers);
+   failure-driven SFT branching from that run midway (``sft.branch_from``: the verifier's notes
+   at the branch and every ``sft_notes_every`` epochs), then GRPO on it (``grpo=cpu``: two Ray
+   rollout workers);
 4. the model rows (base SmolLM2, SFT, failure-driven SFT, + GRPO) greedy on every
    evaluation scene, all with the compact prompt (``demo.llm_prompt``);
 5. figures (the scenes, the policies' plans side by side, GRPO's reward curve) and
@@ -170,15 +171,24 @@ def demo_stages(cfg: Any) -> tuple[list[Stage], list[tuple[str, Path | None]]]:
     llm.append(("llm", None))
     sft_dir, fd_dir, grpo_dir = runs / "sft", runs / "fd-sft", runs / "grpo"
     if int(cfg.sft_epochs) > 0:
+        epochs, branch = int(cfg.sft_epochs), int(cfg.fd_branch_epoch)
+        if cfg.failure_driven and not 0 <= branch < epochs:
+            raise UsageError(f"fd_branch_epoch={branch}: 0 (failure-driven SFT from scratch) or an "
+                             f"epoch inside the plain run's {epochs}")
+        keep = ([f"sft.checkpoint_keep={epochs - branch + 1}", "sft.save_frozen_cache=true"]
+                if cfg.failure_driven and branch else [])
         stages.append(Stage("plain SFT", [[
             "sft", f"data={train}", f"out={sft_dir}", "sft=cpu", prompt,
-            f"sft.epochs={int(cfg.sft_epochs)}", f"sft.limit={int(cfg.n_train)}"]]))
+            f"sft.epochs={epochs}", f"sft.limit={int(cfg.n_train)}", *keep]]))
         llm.append(("sft", sft_dir / "adapter"))
-        if cfg.failure_driven:  # the same recipe with the verifier's notes after each epoch
+        if cfg.failure_driven:  # the same recipe with the verifier's notes, from the plain run's epoch `branch` on
+            shared = [f"sft.branch_from={sft_dir}", f"sft.branch_epoch={branch}"] if branch else []
             stages.append(Stage("failure-driven SFT", [[
                 "sft", f"data={train}", f"out={fd_dir}", "sft=cpu", prompt, "sft.failure_notes=true",
-                f"sft.epochs={int(cfg.sft_epochs)}", f"sft.limit={int(cfg.n_train)}",
-                f"sft.notes_max_prompts={int(cfg.sft_note_prompts)}"]]))
+                f"sft.epochs={epochs}", f"sft.limit={int(cfg.n_train)}",
+                f"sft.notes_max_prompts={int(cfg.sft_note_prompts)}",
+                f"sft.notes_every={int(cfg.sft_notes_every)}",
+                f"sft.notes_dropout={float(cfg.sft_notes_dropout)}", *shared]]))
             llm.append(("fd-sft", fd_dir / "adapter"))
         if int(cfg.grpo_steps) > 0:
             start = llm[-1][1]
@@ -216,8 +226,16 @@ def caption(cfg: Any, llm: list[tuple[str, Path | None]]) -> str:
         if "sft" in labels:
             parts.append(f"`sft`: sft=cpu on {cfg.n_train} demonstrations x {cfg.sft_epochs} epochs")
         if "fd-sft" in labels:
-            parts.append(f"`fd-sft`: the same recipe, failure-driven (after each epoch {cfg.sft_note_prompts} "
-                         "training prompts re-answered, their verifier notes trained on)")
+            every = int(cfg.sft_notes_every)
+            when = "notes after each epoch" if every == 1 else f"notes every {every} epochs"
+            branch = int(cfg.fd_branch_epoch)
+            start = (f"branched from the plain run after its first {branch} of {cfg.sft_epochs} epochs "
+                     "(shared, trained once), notes refreshed there, then ") if branch else ""
+            drop = float(cfg.sft_notes_dropout)
+            dropped = f", each note left out of an epoch with probability {drop:g}" if drop else ""
+            parts.append(f"`fd-sft`: the same recipe, failure-driven: {start}{when} "
+                         f"({cfg.sft_note_prompts} training prompts re-answered, their verifier notes "
+                         f"trained on{dropped})")
         grpo = [label for label in labels if label.endswith("+grpo")]
         if grpo:
             parts.append(f"`{grpo[0]}`: shorter, {cfg.grpo_steps} GRPO steps (grpo=cpu, 2 Ray workers, "

@@ -2,20 +2,22 @@
 # top 8 of 30 decoder layers with the 22 frozen layers below cached once per sequence
 # (sft.lora_layers, trainer/frozen_prefix.py: exact), and many small optimizer steps.
 # Use with prompt=compact (about a quarter of the default prompt's tokens).
-# Measured (60 demonstrations, held-out parse on 20 ID scenes, greedy, prompt=compact,
-# AMD EPYC AVX2-only, fp32; README "Training: LoRA SFT"): what teaches the row count is the number
-# of optimizer steps at a learning rate that does not overshoot:
-#   all 30 layers, batch 2, 240 steps, lr 2e-3 (the previous preset): 96-100% parse, 6-8 s/step here
-#   top 8, batch 2, 120 steps, lr 2e-3 / 5e-3 / 1e-2: 65% / 75% / 35%; top 12, lr 3e-3: 60%
-#   top 8, batch 1, 240 steps, lr 3e-3 (this preset): 95%, ~1 s/step with 2 threads
+# Measured (60 demonstrations, greedy held-out parse on the demo's 20 ID + 10 OOD scenes,
+# prompt=compact, AMD EPYC AVX2-only, fp32; README "Training: LoRA SFT"): what the row count
+# needs is enough sequence passes at a rate that does not overshoot, and less gradient noise:
+#   all 30 layers, batch 2, 240 steps, lr 2e-3 (an older preset): 96-100% parse, 6-8 s/step here
+#   top 8, batch 2, 120 steps, lr 2e-3 / 5e-3 / 1e-2: 65% / 75% / 35% (ID); top 12, lr 3e-3: 60%
+#   top 8, batch 1, 240 steps, lr 3e-3 (the previous preset): seed 0 / 1 / 2: 97% / 77% / 97%,
+#     and its failure-driven twin 57%; with sft.structure_weight=5, seed 1: 67%
+#   top 8, batch 2, 240 steps, lr 3e-3 (this preset): seed 1: 100%; ~1.9 s/step here
 defaults:
   - default
   - _self_
 limit: 60                  # first 60 demonstrations
-epochs: 4                  # passes over them: 240 optimizer steps of one sequence each
-batch_size: 1              # one sequence per step: twice the steps of batch 2 for the same tokens
-grad_accum: 1              # effective batch 1
-lr: 3.0e-3                 # high for few steps (5e-3 at batch 2 did no better, 1e-2 overshot: 35% parse)
+epochs: 8                  # passes over them: 240 optimizer steps of two sequences each
+batch_size: 2              # two sequences per step: batch 1 for 240 steps (half the passes) parsed 77-97% by seed
+grad_accum: 1              # effective batch 2
+lr: 3.0e-3                 # high for few steps (5e-3 at 120 steps did no better, 1e-2 overshot: 35% parse)
 warmup_ratio: 0.05         # short warm-up
 lora_dropout: 0.0          # no dropout at this scale
 lora_layers: 8             # LoRA on the last 8 decoder layers; backward and the per-step forward stop there
