@@ -5,9 +5,9 @@ from __future__ import annotations
 import math
 
 import pytest
+import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
-import torch
 
 from trainer.grpo_algos import group_advantages, k3_kl, policy_loss
 

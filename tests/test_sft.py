@@ -371,7 +371,7 @@ def test_notes_every_refreshes_after_every_nth_epoch(files, tmp_path, monkeypatc
     for every, expected in ((2, [1, 3]), (1, [0, 1, 2, 3])):
         calls = []
 
-        def spy(*args, **kwargs):
+        def spy(*args, calls=calls, **kwargs):
             calls.append(1)
             return real(*args, **kwargs)
 

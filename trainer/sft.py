@@ -317,7 +317,7 @@ def epoch_notes(notes: Sequence[str | None], seed: int, epoch: int, dropout: flo
     if dropout <= 0:
         return list(notes)
     draws = np.random.default_rng([int(seed), int(epoch), 0x6E6F7465]).random(len(notes))
-    return [None if note is not None and draw < dropout else note for note, draw in zip(notes, draws)]
+    return [None if note is not None and draw < dropout else note for note, draw in zip(notes, draws, strict=True)]
 
 
 def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
