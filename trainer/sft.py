@@ -535,27 +535,27 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
     step, epoch, window = 0, 0, 0
     history: list[dict] = []
     dropped_by_epoch: dict[str, list[int]] = {"0": dropped}
-    if cfg.get("resume"):
-        last = ckpt.latest(ckpt_root)
-        if last is not None:
-            weights, state = ckpt.load(last, optimizer=optimizer, scheduler=scheduler)
-            load_trainable(accelerator.unwrap_model(model), weights)
-            step, epoch, window = int(state["step"]), int(state["epoch"]), int(state["window"])
-            notes = list(state["notes"])
-            history = list(state.get("notes_history", []))
-            dropped_by_epoch = dict(state.get("dropped", dropped_by_epoch))
-            examples, dropped = build_examples(tokenizer, prompts, demos, notes, sc.max_length,
-                                               sc.on_truncate)
-            accelerator.print(f"resumed from {last} (step {step}, epoch {epoch}, window {window})")
-    branched = False
-    if sc.branch_from and step == 0 and epoch == 0 and window == 0:  # (a resumed branch has its own)
-        point = branch_checkpoint(sc, total)
-        weights, state = ckpt.load(point, optimizer=optimizer, scheduler=scheduler)
+
+    def restore(path: Path) -> dict:
+        """Weights, optimizer, scheduler and RNG from checkpoint ``path``; its state."""
+        nonlocal step, epoch, window, notes, examples, dropped
+        weights, state = ckpt.load(path, optimizer=optimizer, scheduler=scheduler)
         load_trainable(accelerator.unwrap_model(model), weights)
         step, epoch, window = int(state["step"]), int(state["epoch"]), int(state["window"])
         notes = list(state["notes"])
         examples, dropped = build_examples(tokenizer, prompts, demos, notes, sc.max_length, sc.on_truncate)
-        branched = True
+        return state
+
+    last = ckpt.latest(ckpt_root) if cfg.get("resume") else None
+    if last is not None:
+        state = restore(last)
+        history = list(state.get("notes_history", []))
+        dropped_by_epoch = dict(state.get("dropped", dropped_by_epoch))
+        accelerator.print(f"resumed from {last} (step {step}, epoch {epoch}, window {window})")
+    branched = last is None and bool(sc.branch_from)  # (a resumed branch has its own checkpoints)
+    if branched:
+        point = branch_checkpoint(sc, total)
+        restore(point)
         accelerator.print(f"sft: branched from {point} (step {step}, epoch {epoch})")
     main = accelerator.is_main_process
     log = TrainLog(out, LOG_COLUMNS, resume_step=step) if main else None
