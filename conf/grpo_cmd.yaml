@@ -10,6 +10,7 @@ defaults:
   - prompt: default        # the prompt template (the one the SFT adapter was trained with)
   - model: smollm2         # the frozen base model (model=hf model.path=DIR for any HF folder)
   - rollout: default       # the rollout workers (rollout.num_workers=0: in-process, no Ray)
+  - engine: auto           # rollout engine: auto (vllm on CUDA when installed, else hf) | hf | vllm
   - ray: default           # the Ray instance (ray.address=auto|host:port joins a cluster)
   - grpo: default          # the recipe (grpo=cpu: 2 workers, a few minutes on 2 cores; grpo=gpu: the paper's scale); after rollout, so presets may set rollout.*
   - runtime: default       # JAX compilation cache (runtime.compile_cache=null: off)

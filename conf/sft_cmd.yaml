@@ -8,6 +8,7 @@ defaults:
   - prompt: default        # the prompt template (train with the prompt you evaluate with)
   - model: smollm2         # the frozen base model (model=hf model.path=DIR for any HF folder)
   - generation: default    # decoding of the failure-note refresh (greedy by default)
+  - engine: auto           # engine of the note refresh: auto (vllm on CUDA when installed, else hf) | hf | vllm
   - sft: default           # the training recipe (sft=cpu: reduced scale, sft=gpu: the paper's scale)
   - runtime: default       # JAX compilation cache (runtime.compile_cache=null: off)
   - _self_

@@ -25,6 +25,13 @@ float rounding. Cross-task batching does not pay on a CPU: measured with SmolLM2
 35.2 s one task per batch, 37.4 s all 16 rows in one batch, identical samples. The G rows
 of one task already share one prefill, which is where the batch gain is.
 
+Engines (``engine`` group, :mod:`rollout_workers.engines`): with ``engine=vllm`` the worker
+starts a vLLM engine in its own process on the same base and, at every sync, serves the
+adapter it now holds (merged weights pushed in, or a LoRA request); all tasks of a rollout
+call go to the engine in one call, each seeded by (rollout seed, task index). The HF model
+stays beside it: it receives the tensors, is what the merge is computed from, and is what
+:meth:`RolloutWorker.digest` hashes.
+
 Rewards and verdicts come from ONE :meth:`trainer.scoring.Scorer.score_text_groups` call
 for all tasks of a rollout call (one kernel call, one lattice per scene). A user's
 ``reward_fn`` (``"module:function"``, ``(text, scene) -> float``) replaces the reward the
@@ -51,7 +58,7 @@ from geomjax.config import check_fields
 from geomjax.errors import UserError
 from geomjax.scene import Scene, parse_scene
 from geomjax.scoring import ScoringConfig
-from rollout_workers.sampling import sample_batch, task_generator
+from rollout_workers.sampling import sample_batch, task_generator, task_seed
 from rollout_workers.types import AdapterWeights, RolloutGroup, RolloutTask, tensors_digest
 
 FAULT_EXIT_CODE = 17  # the test hook's exit status (tells a planned death from a crash)
@@ -102,6 +109,9 @@ class WorkerSpec:
       actor only) that is about to sample that task deletes the file, then exits its
       process or stops answering. Deleting first makes it fire once: the replacement
       carries on. A test arms it by writing the file before a rollout call.
+    * ``engine``: the ``engine`` group (:class:`rollout_workers.engines.EngineConfig`):
+      ``hf`` samples with :func:`rollout_workers.sampling.sample_batch`, ``vllm`` with a
+      vLLM engine in the worker's process that serves every synced version.
     """
 
     model: Mapping[str, Any]
@@ -120,10 +130,12 @@ class WorkerSpec:
     reward_fn: str | None = None
     compile_cache: str | None = "auto"
     fault_file: str | None = None
+    engine: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "model", dict(_plain(self.model) or {}))
         object.__setattr__(self, "lora", dict(_plain(self.lora) or {}))
+        object.__setattr__(self, "engine", dict(_plain(self.engine) or {}))
         checks = [
             (self.temperature > 0 and math.isfinite(self.temperature), "temperature", "must be > 0"),
             (0 < self.top_p <= 1, "top_p", "must be in (0, 1]"),
@@ -249,6 +261,15 @@ class RolloutWorker:
         self.reward_fn = resolve_reward_fn(spec.reward_fn) if spec.reward_fn else None
         self.version = 0
         self._names = sorted(lora_state(loaded.model))
+        from rollout_workers.engines import EngineConfig, VLLMEngine, resolve_engine
+
+        engine_cfg = EngineConfig.from_cfg(spec.engine)
+        self.engine_name = resolve_engine(engine_cfg, loaded.device)
+        self.engine = None
+        if self.engine_name == "vllm":
+            with eval_mode(loaded.model):
+                self.engine = VLLMEngine.for_model(loaded, engine_cfg, threads=spec.threads,
+                                                   seed=spec.worker_id)
 
     # -- weights ---------------------------------------------------------------------
 
@@ -261,6 +282,7 @@ class RolloutWorker:
 
         if self._shared:  # the learner's own tensors: nothing to copy, the digest proves it
             self.version = int(weights.version)
+            self._serve()
             return self.digest()
         sent = sorted(weights.tensors)
         if sent != self._names:
@@ -282,10 +304,20 @@ class RolloutWorker:
         if unexpected:
             raise WeightSyncError(f"adapter version {weights.version}: peft did not load {unexpected[:3]}")
         self.version = int(weights.version)
+        self._serve()
         return self.digest()
 
+    def _serve(self) -> None:
+        """The vLLM engine serves what the model now holds (merged push or a LoRA request)."""
+        if self.engine is not None:
+            with eval_mode(self.loaded.model):
+                self.engine.serve(self.loaded.model, self.version)
+
     def digest(self) -> tuple[int, str]:
-        """(version, digest of the LoRA tensors the model holds now)."""
+        """(version, digest of the LoRA tensors the model holds now).
+
+        With the vLLM engine these are the tensors the engine's weights were merged from
+        (or its LoRA request was written from) at the last sync."""
         return self.version, tensors_digest(lora_state(self.loaded.model))
 
     # -- rollout ---------------------------------------------------------------------
@@ -358,28 +390,13 @@ class RolloutWorker:
             raise ValueError(f"rollout: task indices repeat: {sorted(indices)}")
         if not tasks:
             return []
-        tok, device = self.tokenizer, self.loaded.device
         # Scenes first: a malformed scene fails before any sampling time is spent.
         scenes = {t.index: t.scene if isinstance(t.scene, Scene)
                   else parse_scene(t.scene, where=f"rollout task {t.index}") for t in tasks}
         prompts = {t.index: self.prompt_ids(t) for t in tasks}
         self._check_lengths(tasks, prompts, scenes)
-        samples: dict[int, list] = {}
-        gen_share: dict[int, float] = {}
-        with eval_mode(self.loaded.model):
-            for batch in self._batches(tasks, prompts, group_size):
-                self._maybe_fault(batch)
-                start = time.perf_counter()
-                out = sample_batch(
-                    self.loaded.model, [prompts[t.index] for t in batch], group_size,
-                    [task_generator(seed, t.index, device) for t in batch],
-                    [self.max_new_tokens(t.expected_rows) for t in batch],
-                    temperature=self.spec.temperature, top_p=self.spec.top_p, top_k=self.spec.top_k,
-                    stop_ids=self.stop_ids, pad_id=tok.pad_token_id, device=device)
-                took = time.perf_counter() - start
-                for task, group in zip(batch, out, strict=True):
-                    samples[task.index] = group
-                    gen_share[task.index] = took / len(batch)
+        sample = self._sample_engine if self.engine is not None else self._sample_hf
+        samples, gen_share = sample(tasks, prompts, group_size, seed)
         stops = set(self.stop_ids)
         prefill = self.spec.prefill or ""
         texts = {t.index: [prefill + self._decode(c.ids, stops) for c in samples[t.index]] for t in tasks}
@@ -398,6 +415,42 @@ class RolloutWorker:
                 timings={"generate_s": gen_share[task.index], "score_s": score_share,
                          "completion_tokens": float(sum(len(c.ids) for c in group))}))
         return sorted(groups, key=lambda g: g.index)
+
+    def _sample_hf(self, tasks: Sequence[RolloutTask], prompts: Mapping[int, list[int]],
+                   group_size: int, seed: int) -> tuple[dict[int, list], dict[int, float]]:
+        """Our sampler, batch by batch: (samples, generate seconds) per task index."""
+        tok, device = self.tokenizer, self.loaded.device
+        samples: dict[int, list] = {}
+        gen_share: dict[int, float] = {}
+        with eval_mode(self.loaded.model):
+            for batch in self._batches(tasks, prompts, group_size):
+                self._maybe_fault(batch)
+                start = time.perf_counter()
+                out = sample_batch(
+                    self.loaded.model, [prompts[t.index] for t in batch], group_size,
+                    [task_generator(seed, t.index, device) for t in batch],
+                    [self.max_new_tokens(t.expected_rows) for t in batch],
+                    temperature=self.spec.temperature, top_p=self.spec.top_p, top_k=self.spec.top_k,
+                    stop_ids=self.stop_ids, pad_id=tok.pad_token_id, device=device)
+                took = time.perf_counter() - start
+                for task, group in zip(batch, out, strict=True):
+                    samples[task.index] = group
+                    gen_share[task.index] = took / len(batch)
+        return samples, gen_share
+
+    def _sample_engine(self, tasks: Sequence[RolloutTask], prompts: Mapping[int, list[int]],
+                       group_size: int, seed: int) -> tuple[dict[int, list], dict[int, float]]:
+        """The vLLM engine, every task in one call (it batches itself), seeded per task."""
+        self._maybe_fault(tasks)
+        start = time.perf_counter()
+        out = self.engine.sample(
+            [prompts[t.index] for t in tasks], group_size,
+            max_tokens=[self.max_new_tokens(t.expected_rows) for t in tasks],
+            temperature=self.spec.temperature, top_p=self.spec.top_p, top_k=self.spec.top_k,
+            seeds=[task_seed(seed, t.index) for t in tasks], stop_ids=self.stop_ids)
+        share = (time.perf_counter() - start) / len(tasks)
+        return ({t.index: group for t, group in zip(tasks, out, strict=True)},
+                {t.index: share for t in tasks})
 
     def score_groups(self, scenes: Sequence[Scene], texts: Sequence[Sequence[str]]
                      ) -> tuple[list[list[float]], list[list[dict]], float]:

@@ -269,7 +269,7 @@ def test_notes_from_planted_answers(files, tiny, monkeypatch):
         "x,y,phi\n3.2,2.0,0\n6.2,2.0,0\n20,2,0\n",  # three rows
     ]
 
-    def fake(loaded, msgs, gen, n, expected_rows=None, progress=False):
+    def fake(loaded, msgs, gen, n, expected_rows=None, progress=False, engine=None):
         return [[Completion(text=planted[i], n_tokens=5, finished=True)] for i in range(len(msgs))]
 
     monkeypatch.setattr(models, "generate_detailed", fake)

@@ -44,6 +44,12 @@ def cmd_eval(overrides: Sequence[str]) -> None:
     if cfg.scenes is None:
         raise UsageError("missing required setting: scenes=FILE.jsonl")
     settings = EvalSettings.from_cfg(cfg.eval)
+    if str(cfg.policy.name) == "llm":  # engine=vllm without vLLM: say so before any work
+        from rollout_workers.engines import resolve_engine
+        from trainer.models import resolve_device
+
+        resolve_engine(OmegaConf.to_container(cfg.engine, resolve=True),
+                       resolve_device(cfg.model.get("device", "auto")))
     set_threads(settings.threads)
     try:
         scorer = scorer_from_cfg(cfg, tolerant_parse=settings.tolerant_parse)
@@ -56,7 +62,7 @@ def cmd_eval(overrides: Sequence[str]) -> None:
     policy_cfg = {"expert": {**(plain.get("expert") or {}), "dtype": dtype},
                   "planner": plain["policy"].get("planner"),
                   "prompt": plain.get("prompt"), "model": plain.get("model"),
-                  "generation": plain.get("generation")}
+                  "generation": plain.get("generation"), "engine": plain.get("engine")}
     policy = make_policy(name, policy_cfg, densifier=scorer.plans.densifier,
                          kernel_cfg=scorer.plans.kernel_cfg)
     label = settings.label or policy.name

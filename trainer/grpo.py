@@ -643,7 +643,8 @@ class GRPOLearner:
         return WorkerSpec(model=model, lora=lora, temperature=gc.temperature, top_p=gc.top_p,
                           top_k=gc.top_k, max_new_tokens=gc.max_new_tokens, prefill=rc.prefill,
                           batch_size=rc.batch_size, scoring=self.scoring, threads=threads,
-                          reward_fn=rc.reward_fn, compile_cache=self.compile_cache())
+                          reward_fn=rc.reward_fn, compile_cache=self.compile_cache(),
+                          engine=_plain(self.cfg.get("engine") or {}))
 
     def compile_cache(self) -> str | None:
         """``runtime.compile_cache`` of the command, for the workers' scorers (None: off)."""

@@ -607,7 +607,8 @@ def newline_tables(tokenizer: Any) -> tuple[torch.Tensor, torch.Tensor, torch.Te
 def generate_detailed(loaded: LoadedModel, prompts: Sequence[Sequence[Mapping[str, str]]],
                       gen_cfg: Mapping[str, Any] | None = None, n_samples: int = 1, *,
                       expected_rows: int | Sequence[int] | None = None,
-                      prefill: str | None = None, progress: bool = False) -> list[list[Completion]]:
+                      prefill: str | None = None, progress: bool = False,
+                      engine: Any = None) -> list[list[Completion]]:
     """Answer every prompt ``n_samples`` times; result[i][j] is sample j of prompt i.
 
     Prompts are sorted by length and cut into batches of ``generation.batch_size``
@@ -617,6 +618,8 @@ def generate_detailed(loaded: LoadedModel, prompts: Sequence[Sequence[Mapping[st
     same samples, and the caller's RNG state is untouched. ``expected_rows`` (one int or
     one per prompt) sizes ``max_new_tokens: auto``; ``prefill`` (default
     ``generation.prefill``) is appended after the assistant header and included in the text.
+    ``engine``: a :class:`rollout_workers.engines.VLLMEngine` serving ``loaded``'s weights
+    answers instead of ``generate`` (:func:`engine_generate`).
     """
     from tqdm import tqdm
 
@@ -637,6 +640,9 @@ def generate_detailed(loaded: LoadedModel, prompts: Sequence[Sequence[Mapping[st
         rows = [int(r) for r in expected_rows]
         if len(rows) != len(prompts):
             raise ValueError(f"expected_rows has {len(rows)} entries for {len(prompts)} prompts")
+    if engine is not None:
+        return engine_generate(engine, tok, prompts, gen_cfg, n_samples, rows=rows,
+                               prefill=prefill, fixed_budget=expected_rows is None)
     texts = [chat_text(tok, p, prefill) for p in prompts]
     ids = [tok(t, add_special_tokens=False).input_ids for t in texts]
     order = sorted(range(len(prompts)), key=lambda i: (len(ids[i]), i))
@@ -670,6 +676,41 @@ def generate_detailed(loaded: LoadedModel, prompts: Sequence[Sequence[Mapping[st
             results[i] = [_completion(tok, new[row * n_samples + j], stops, prefill)
                           for j in range(n_samples)]
     return [r for r in results if r is not None]
+
+
+def engine_generate(engine: Any, tok: Any, prompts: Sequence[Sequence[Mapping[str, str]]],
+                    gen_cfg: GenerationConfig, n_samples: int, *, rows: Sequence[int], prefill: str,
+                    fixed_budget: bool = False) -> list[list[Completion]]:
+    """:func:`generate_detailed` on a vLLM engine: one call for every prompt.
+
+    Greedy is temperature 0; sampling seeds prompt i by (``generation.seed``, i), so a
+    prompt's samples do not depend on its batch mates. ``exact_rows`` becomes the engine's
+    structured output (a regular expression of the header and exactly the expected rows).
+    ``repetition_penalty`` is not passed on: 1 (off) is the only value the HF path and this
+    one treat alike.
+    """
+    from rollout_workers.engines import exact_rows_regex
+    from rollout_workers.sampling import task_seed
+
+    if float(gen_cfg.repetition_penalty) != 1.0:
+        raise ModelError(f"generation.repetition_penalty={gen_cfg.repetition_penalty}: "
+                         "the vllm engine supports 1 (off) only; use engine=hf")
+    ids = [prompt_ids(tok, p, prefill) for p in prompts]
+    budgets = [max_new_tokens_for(tok, 0 if fixed_budget else r, gen_cfg) for r in rows]
+    sample = bool(gen_cfg.do_sample)
+    if sample and (gen_cfg.temperature <= 0 or not 0 < gen_cfg.top_p <= 1):
+        raise ModelError(f"generation: temperature={gen_cfg.temperature} must be > 0 and "
+                         f"top_p={gen_cfg.top_p} in (0, 1] when do_sample=true")
+    regexes = [exact_rows_regex(r, prefill) for r in rows] if gen_cfg.exact_rows and not fixed_budget else None
+    stops = stop_token_ids(tok)
+    out = engine.sample(ids, n_samples, max_tokens=budgets,
+                        temperature=float(gen_cfg.temperature) if sample else 0.0,
+                        top_p=float(gen_cfg.top_p) if sample else 1.0,
+                        top_k=int(gen_cfg.top_k) if sample else 0,
+                        seeds=[task_seed(int(gen_cfg.seed), i) for i in range(len(ids))] if sample else None,
+                        stop_ids=stops, regexes=regexes)
+    stop_set = set(stops)
+    return [[_completion(tok, list(c.ids), stop_set, prefill) for c in group] for group in out]
 
 
 def _completion(tok: Any, new_ids: list[int], stops: set[int], prefill: str) -> Completion:

@@ -235,11 +235,19 @@ class LLMPolicy:
     kind = "text"
 
     def __init__(self, cfg: Mapping, *, loaded=None, **_: Any):
+        import torch
+
+        from rollout_workers.engines import EngineConfig, VLLMEngine, resolve_engine
         from trainer.models import load_model
         from trainer.prompts import PromptBuilder
 
         self.prompts = PromptBuilder(cfg.get("prompt"))
+        engine_cfg = EngineConfig.from_cfg(cfg.get("engine"))
         self.loaded = loaded if loaded is not None else load_model(cfg["model"])
+        self.engine_name = resolve_engine(engine_cfg, self.loaded.device)
+        # engine=vllm: one engine for the whole evaluation, serving the adapter's weights
+        self.engine = (VLLMEngine.for_model(self.loaded, engine_cfg, threads=torch.get_num_threads())
+                       if self.engine_name == "vllm" else None)
         self.gen_cfg = cfg.get("generation")
         adapter = (cfg.get("model") or {}).get("adapter")
         self.name = "llm" if not adapter else "llm+adapter"
@@ -250,7 +258,8 @@ class LLMPolicy:
         prompts = [self.prompts.messages(s, n) for s, n in zip(scenes, notes, strict=True)]
         rows = [self.prompts.expected_rows(s) for s in scenes]
         t0 = time.perf_counter()
-        groups = generate_detailed(self.loaded, prompts, self.gen_cfg, 1, expected_rows=rows)
+        groups = generate_detailed(self.loaded, prompts, self.gen_cfg, 1, expected_rows=rows,
+                                   engine=self.engine)
         per_scene = (time.perf_counter() - t0) / max(1, len(scenes))
         return [PolicyOutput(text=g[0].text, plan_seconds=per_scene,
                              info={"new_tokens": g[0].n_tokens, "finished": g[0].finished})

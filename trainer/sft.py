@@ -37,6 +37,7 @@ import torch
 
 from geomjax.config import check_fields, config_from_mapping
 from geomjax.errors import UserError
+from rollout_workers.engines import EngineConfig, VLLMEngine, resolve_engine
 from trainer import checkpoint as ckpt
 from trainer.sft_data import (
     Example,
@@ -374,9 +375,10 @@ class NoteRefresh:
 def refresh_notes(loaded: Any, prompts: Any, scorer: Any, demos: Sequence[Any],
                   notes: Sequence[str | None], indices: Sequence[int],
                   gen_cfg: Mapping[str, Any] | None, *, batch_size: int = 8,
-                  autocast: Any = None, progress: bool = False) -> NoteRefresh:
+                  autocast: Any = None, progress: bool = False, engine: Any = None) -> NoteRefresh:
     """The current model answers prompts ``indices`` (each with its current note); the
-    shared scorer turns every answer into the note it trains with next."""
+    shared scorer turns every answer into the note it trains with next. ``engine``: a vLLM
+    engine already serving the current weights answers instead of ``generate``."""
     from contextlib import nullcontext
 
     from trainer.models import GenerationConfig, generate_detailed
@@ -390,7 +392,8 @@ def refresh_notes(loaded: Any, prompts: Any, scorer: Any, demos: Sequence[Any],
     model.eval()
     try:
         with autocast if autocast is not None else nullcontext():
-            outs = generate_detailed(loaded, msgs, gen, 1, expected_rows=rows, progress=progress)
+            outs = generate_detailed(loaded, msgs, gen, 1, expected_rows=rows, progress=progress,
+                                     engine=engine)
     finally:
         model.train(was_training)
     gen_s = time.perf_counter() - start
@@ -579,6 +582,18 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
     unwrapped = accelerator.unwrap_model(model)
     gen_loaded = LoadedModel(model=unwrapped, tokenizer=tokenizer, device=device,
                              dtype=loaded.dtype, source=loaded.source, path=loaded.path)
+    engine_cfg = EngineConfig.from_cfg(cfg.get("engine"))
+    uses_vllm = resolve_engine(engine_cfg, device) == "vllm"  # engine=vllm without vLLM fails here
+    engines: list[Any] = []  # started at the first refresh, then served each refresh's weights
+
+    def note_engine() -> Any:
+        if not uses_vllm:
+            return None
+        if engines:
+            engines[0].serve(unwrapped, step)
+        else:
+            engines.append(VLLMEngine.for_model(gen_loaded, engine_cfg, threads=torch.get_num_threads()))
+        return engines[0]
 
     def state_dict(next_epoch: int, next_window: int) -> dict:
         return {"epoch": next_epoch, "window": next_window, "notes": notes,
@@ -613,7 +628,7 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
                               after_epoch if after_epoch >= 0 else 10**6)
         mine = idx[rank::world]
         done = refresh_notes(gen_loaded, prompts, scorer, demos, notes, mine, cfg.get("generation"),
-                                batch_size=sc.notes_batch_size,
+                                batch_size=sc.notes_batch_size, engine=note_engine(),
                                 autocast=accelerator.autocast() if notes_autocast else None)
         records = _gather(accelerator, done.records)
         for r in records:
