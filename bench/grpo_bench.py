@@ -1,14 +1,22 @@
-"""GRPO rollout benchmark: completions/s and the generate/score split, Ray workers vs TRL.
+"""GRPO rollout benchmark: completions/s and the generate/score split per engine (HF, vLLM),
+Ray workers, ``eval policy=llm``, and TRL's GRPOTrainer beside them.
 
-    python bench/grpo_bench.py [--steps 1] [--workers 1,2] [--prompts 4] [--group-size 4]
-                               [--max-new-tokens 96] [--skip-trl] [--trl-full-step]
-                               [--out bench/results/grpo.json]
+    python bench/grpo_bench.py [--engines hf,vllm] [--adapter DIR] [--prompt compact]
+                               [--steps 2] [--layouts 1x1,2x1,1x2] [--prompts 4] [--group-size 8]
+                               [--max-new-tokens 256] [--eval-scenes 20] [--device cpu]
+                               [--skip-trl] [--trl-full-step] [--out bench/results/grpo.json]
 
 One GRPO rollout step = ``--prompts`` hard ID scenes (conf/scene_ranges/id.yaml, seed 0,
-the default prompt from :class:`trainer.prompts.PromptBuilder`) x ``--group-size``
-completions of SmolLM2-135M-Instruct (fp32, the cached conversion) with a fresh LoRA of
-the SFT shape (sft/default.yaml: r 16 on all 7 projections), temperature 1, at most
-``--max-new-tokens`` new tokens, scored by the shared scorer.
+the ``--prompt`` template) x ``--group-size`` completions of SmolLM2-135M-Instruct (fp32,
+the cached conversion) with ``--adapter`` (the SFT adapter: it writes whole CSV answers;
+without it a fresh LoRA of the SFT shape, which is the base model), temperature 1, at most
+``--max-new-tokens`` new tokens, scored by the shared scorer. Every run is done once per
+engine of ``--engines`` (default: hf, plus vllm where it is installed).
+
+* ``eval``: ``narrowpass eval policy=llm`` (greedy) on the first ``--eval-scenes`` of the
+  same scenes per engine, timed in-process (model and engine start-up apart).
+* ``--device cuda`` is the GPU variant (model and engines on the GPU, 1 worker in-process
+  instead of Ray, TRL skipped); it is the script to run when a GPU is lent.
 
 * ``ray``: :class:`rollout_workers.pool.RayRolloutPool` with N workers on a local Ray
   (dashboard off); each worker runs ``--threads`` torch threads (default 1: on this
@@ -51,12 +59,41 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-MODEL = {"source": "smollm2", "dtype": "float32", "device": "cpu"}
+MODEL = {"source": "smollm2", "dtype": "float32", "device": "cpu", "adapter": None}
+PROMPT: dict = {}
 TEMPERATURE = 1.0
 
 
 def _load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
+
+
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _ratios(result: dict) -> dict:
+    """vLLM over HF, side by side in this run: rollout completions/s per worker count, eval."""
+    out = {}
+    best = {(r["engine"], r["workers"], r["threads_per_worker"]): r["best"]["completions_per_s"]
+            for r in result["ray"]}
+    for (engine, workers, threads), value in best.items():
+        if engine == "vllm" and ("hf", workers, threads) in best:
+            out[f"rollout_{workers}x{threads}_vllm_over_hf"] = round(value / best[("hf", workers, threads)], 2)
+    hf = [v for (e, _, _), v in best.items() if e == "hf"]
+    vllm = [v for (e, _, _), v in best.items() if e == "vllm"]
+    if hf and vllm:  # each engine at its best layout on this machine
+        out["rollout_best_vllm_over_best_hf"] = round(max(vllm) / max(hf), 2)
+    evals = {r["engine"]: r["wall_s"] for r in result.get("eval", [])}
+    if "hf" in evals and "vllm" in evals:
+        out["eval_vllm_over_hf"] = round(evals["hf"] / evals["vllm"], 2)
+    return out
 
 
 def bench_scenes(n: int):
@@ -75,7 +112,7 @@ def make_tasks(scenes):
     from rollout_workers.types import RolloutTask
     from trainer.prompts import PromptBuilder
 
-    builder = PromptBuilder()
+    builder = PromptBuilder(PROMPT or None)
     return [RolloutTask(index=i, scene=s.model_dump(mode="json"), messages=builder.messages(s),
                         expected_rows=builder.expected_rows(s)) for i, s in enumerate(scenes)], builder
 
@@ -93,12 +130,16 @@ def worker_spec(max_new: int, threads: int, **extra):
 
 
 def fresh_weights():
-    """The learner's side: the same fresh LoRA, as AdapterWeights version 1."""
+    """The learner's side: the adapter's own tensors (or the same fresh LoRA), version 1."""
     from rollout_workers.types import AdapterWeights
     from rollout_workers.worker import lora_state
     from trainer.models import load_model
     from trainer.sft import SFTConfig, add_lora
 
+    if MODEL.get("adapter"):
+        model = load_model(MODEL).model
+        tensors = {k: v.detach().float().numpy().copy() for k, v in lora_state(model).items()}
+        return AdapterWeights(version=1, tensors=tensors)
     model = add_lora(load_model(MODEL).model, SFTConfig())
     tensors = {k: v.detach().float().numpy().copy() for k, v in lora_state(model).items()}
     return AdapterWeights(version=1, tensors=tensors)
@@ -124,11 +165,13 @@ def _step_stats(groups, wall: float) -> dict:
 
 
 def ray_run(tasks, group_size: int, workers: int, steps: int, max_new: int, ray_cfg,
-            threads: int) -> dict:
-    from rollout_workers.pool import RayRolloutPool
+            threads: int, engine: str = "hf") -> dict:
+    from rollout_workers.pool import LocalRolloutPool, RayRolloutPool
 
     start = time.perf_counter()
-    pool = RayRolloutPool(worker_spec(max_new, threads), workers, ray_cfg=ray_cfg)
+    spec = worker_spec(max_new, threads, engine={"name": engine})
+    pool = (RayRolloutPool(spec, workers, ray_cfg=ray_cfg) if ray_cfg is not None
+            else LocalRolloutPool(spec))
     start_s = time.perf_counter() - start
     try:
         weights = fresh_weights()
@@ -141,11 +184,12 @@ def ray_run(tasks, group_size: int, workers: int, steps: int, max_new: int, ray_
             t = time.perf_counter()
             groups = pool.rollout(tasks, group_size, seed=step)
             per_step.append(_step_stats(groups, time.perf_counter() - t))
-        restarts = pool.restarts
+        restarts = getattr(pool, "restarts", 0)
     finally:
         pool.close()
     best = min(per_step, key=lambda s: s["wall_s"])
-    return {"workers": workers, "threads_per_worker": threads, "cpus_per_worker": pool.cpus_per_worker,
+    return {"engine": engine, "workers": workers if ray_cfg is not None else 0,
+            "threads_per_worker": threads, "cpus_per_worker": getattr(pool, "cpus_per_worker", None),
             "start_s": round(start_s, 2), "sync_s": round(sync_s, 3),
             "adapter_mb": round(sum(v.nbytes for v in weights.tensors.values()) / 2**20, 2),
             "restarts": restarts, "steps": per_step, "best": best, "loadavg": _load()}
@@ -227,8 +271,14 @@ def trl_run(scenes, builder, group_size: int, max_new: int, full_step: bool, thr
     from trainer.sft import SFTConfig, add_lora
 
     torch.set_num_threads(threads)
-    loaded = load_model(MODEL)
-    model = add_lora(loaded.model, SFTConfig())
+    if MODEL.get("adapter"):  # the same SFT adapter, trainable as GRPO would train it
+        from peft import PeftModel
+
+        loaded = load_model({**MODEL, "adapter": None})
+        model = PeftModel.from_pretrained(loaded.model, MODEL["adapter"], is_trainable=True)
+    else:
+        loaded = load_model(MODEL)
+        model = add_lora(loaded.model, SFTConfig())
     rows = [{"prompt": builder.messages(s), "scene": json.dumps(s.model_dump(mode="json"))} for s in scenes]
     times: dict[str, list[float]] = {"generate_and_score": [], "generate": [], "rewards": []}
     lengths: list[int] = []
@@ -280,13 +330,55 @@ def trl_run(scenes, builder, group_size: int, max_new: int, full_step: bool, thr
             "loadavg": _load()}
 
 
+def eval_run(scenes, engine: str, threads: int, max_new: int) -> dict:
+    """``narrowpass eval policy=llm`` (greedy) on ``scenes`` with ``engine``, in-process."""
+    import torch
+
+    from trainer.evaluate import EvalSettings, evaluate
+    from trainer.policies import make_policy
+    from trainer.scoring import Scorer
+
+    torch.set_num_threads(threads)
+    t = time.perf_counter()
+    policy = make_policy("llm", {"model": MODEL, "prompt": PROMPT or None, "engine": {"name": engine},
+                                 "generation": {"max_new_tokens": "auto", "batch_size": 8}})
+    start_s = time.perf_counter() - t
+    scorer = Scorer()
+    scorer.score_text_groups([(scenes[0], ["x,y,phi\n"])])  # compile outside the timing
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        metrics = evaluate(policy, scenes, Path(tmp), scorer, EvalSettings(figures=0, threads=threads))
+        wall = time.perf_counter() - t
+        records = [json.loads(line) for line in (Path(tmp) / "scenes.jsonl").open()]
+    tokens = sum(a["info"].get("new_tokens", 0) for r in records for a in r["attempts"][:1])
+    if getattr(policy, "engine", None) is not None:
+        policy.engine.close()
+    allm = metrics["by_split"]["all"]
+    return {"engine": engine, "threads": threads, "scenes": len(scenes), "start_s": round(start_s, 2),
+            "wall_s": round(wall, 2),
+            "scenes_per_s": round(len(scenes) / wall, 3), "new_tokens": tokens,
+            "tokens_per_s": round(tokens / wall, 1), "parse_pct": allm.get("parse_pct"),
+            "success_pct": allm.get("success_pct"), "loadavg": _load()}
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=1, help="timed rollout steps per Ray pool")
-    parser.add_argument("--workers", default="1,2", help="comma list of Ray worker counts")
+    parser.add_argument("--steps", type=int, default=2,
+                        help="timed rollout steps per Ray pool (the best is reported: the first "
+                             "one compiles the workers' scorer)")
+    parser.add_argument("--layouts", default="1x1,2x1,1x2",
+                        help="comma list of WORKERSxTHREADS Ray layouts (2x1: 2 actors of 1 torch thread)")
     parser.add_argument("--prompts", type=int, default=4)
-    parser.add_argument("--group-size", type=int, default=4)
-    parser.add_argument("--max-new-tokens", type=int, default=96)
+    parser.add_argument("--group-size", type=int, default=8)
+    parser.add_argument("--max-new-tokens", type=int, default=256)
+    parser.add_argument("--engines", default=None,
+                        help="comma list of engines (default: hf, plus vllm where installed)")
+    parser.add_argument("--adapter", default=None, help="the SFT adapter folder served to every engine")
+    parser.add_argument("--prompt", default="compact", help="prompt preset (conf/prompt/NAME.yaml)")
+    parser.add_argument("--eval-scenes", type=int, default=20, help="scenes of the eval run (0: skip it)")
+    parser.add_argument("--eval-threads", type=int, default=0,
+                        help="torch threads of the eval run (0: every core, as `narrowpass eval`)")
+    parser.add_argument("--device", default="cpu", help="cpu, or cuda for the GPU variant")
     parser.add_argument("--batching-tokens", type=int, default=32,
                         help="max new tokens of the batching comparison (0: skip it)")
     parser.add_argument("--threads", type=int, default=1,
@@ -298,13 +390,24 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "grpo.json")
     args = parser.parse_args(argv)
 
+    from omegaconf import OmegaConf
+
+    from geomjax.compose import compose
+    from rollout_workers.engines import vllm_installed
     from rollout_workers.ray_session import RayConfig, start_ray
 
     started = time.perf_counter()
-    scenes = bench_scenes(args.prompts)
+    MODEL.update(adapter=str(Path(args.adapter).resolve()) if args.adapter else None, device=args.device)
+    PROMPT.update(OmegaConf.to_container(compose("eval_cmd", [f"prompt={args.prompt}"]).prompt, resolve=True))
+    engines = ([e.strip() for e in args.engines.split(",") if e.strip()] if args.engines
+               else ["hf"] + (["vllm"] if vllm_installed() else []))
+    gpu = args.device.startswith("cuda")
+    scenes = bench_scenes(max(args.prompts, args.eval_scenes))
+    eval_scenes, scenes = scenes[:args.eval_scenes], scenes[:args.prompts]
     tasks, builder = make_tasks(scenes)
     result: dict = {
-        "benchmark": "grpo_bench", "model": MODEL, "temperature": TEMPERATURE,
+        "benchmark": "grpo_bench", "model": MODEL, "prompt": args.prompt, "engines": engines,
+        "temperature": TEMPERATURE, "cpu": _cpu_name(), "device": args.device,
         "prompts": args.prompts, "group_size": args.group_size, "max_new_tokens": args.max_new_tokens,
         "scenes": [s.id for s in scenes], "rows": [builder.expected_rows(s) for s in scenes],
         "machine": {"platform": platform.platform(), "python": platform.python_version(),
@@ -314,22 +417,33 @@ def main(argv: list[str] | None = None) -> dict:
 
     tok = load_tokenizer(smollm2_folder())
     result["prompt_tokens"] = [len(prompt_ids(tok, t.messages)) for t in tasks]
-    ray_tmp = tempfile.mkdtemp(prefix="np-ray-", dir="/tmp")  # short: Ray's socket paths
-    ray_cfg = RayConfig(temp_dir=ray_tmp, log_to_driver=False)
-    session = start_ray(ray_cfg)
-    try:
-        result["ray"] = [ray_run(tasks, args.group_size, int(n), args.steps, args.max_new_tokens, ray_cfg,
-                                 args.threads)
-                         for n in args.workers.split(",") if n.strip()]
-    finally:
-        session.close()
-        shutil.rmtree(ray_tmp, ignore_errors=True)
-    one = next((r for r in result["ray"] if r["workers"] == 1), None)
+    if gpu:  # one in-process worker on the GPU (a Ray actor would not be given it)
+        result["ray"] = [ray_run(tasks, args.group_size, 1, args.steps, args.max_new_tokens, None,
+                                 args.threads, engine) for engine in engines]
+    else:
+        ray_tmp = tempfile.mkdtemp(prefix="np-ray-", dir="/tmp")  # short: Ray's socket paths
+        ray_cfg = RayConfig(temp_dir=ray_tmp, log_to_driver=False)
+        session = start_ray(ray_cfg)
+        try:
+            layouts = [tuple(int(v) for v in item.lower().split("x")) for item in args.layouts.split(",")
+                       if item.strip()]
+            result["ray"] = [ray_run(tasks, args.group_size, n, args.steps, args.max_new_tokens,
+                                     ray_cfg, threads, engine)
+                             for engine in engines for n, threads in layouts]
+        finally:
+            session.close()
+            shutil.rmtree(ray_tmp, ignore_errors=True)
+    if args.eval_scenes:
+        eval_threads = args.eval_threads or len(os.sched_getaffinity(0))
+        result["eval"] = [eval_run(eval_scenes, engine, eval_threads, args.max_new_tokens)
+                          for engine in engines]
+    result["ratios"] = _ratios(result)
+    one = next((r for r in result["ray"] if r["workers"] in (0, 1) and r["engine"] == "hf"), None)
     result["scoring_parsed"] = scoring_parsed_run(scenes, builder, args.group_size,
                                                   one["best"]["generate_s_sum"] if one else None)
     if args.batching_tokens:
         result["batching"] = batching_run(tasks, args.group_size, args.batching_tokens, args.threads)
-    if not args.skip_trl:
+    if not args.skip_trl and not gpu:
         result["trl"] = trl_run(scenes, builder, args.group_size, args.max_new_tokens, args.trl_full_step,
                                 args.threads)
     result["machine"]["loadavg_at_end"] = _load()
@@ -338,8 +452,13 @@ def main(argv: list[str] | None = None) -> dict:
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     for r in result["ray"]:
         b = r["best"]
-        print(f"ray {r['workers']}w: {b['completions_per_s']} completions/s ({b['wall_s']} s/step), "
-              f"generate {b['generate_s_sum']} s, score {b['score_s_sum']} s")
+        print(f"{r['engine']} {r['workers']}x{r['threads_per_worker']}: {b['completions_per_s']} completions/s, {b['tokens_per_s']} "
+              f"tokens/s ({b['wall_s']} s/step, start {r['start_s']} s), generate {b['generate_s_sum']} s, "
+              f"score {b['score_s_sum']} s ({b['score_share_of_generate']} of generate)")
+    for r in result.get("eval", []):
+        print(f"eval {r['engine']}: {r['scenes']} scenes in {r['wall_s']} s ({r['tokens_per_s']} tokens/s, "
+              f"start {r['start_s']} s), parse {r['parse_pct']}%")
+    print(f"ratios: {result['ratios']}")
     sp = result["scoring_parsed"]
     print(f"scorer on {sp['answers']} parsed answers: {sp['warm_s']} s warm "
           f"({sp['share_of_ray_1w_generate']} of the 1-worker generate time)")
