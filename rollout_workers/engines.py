@@ -20,7 +20,7 @@ Serving a LoRA policy (``engine.weight_sync``):
   (``reload_weights``, ~1.4 s for 135M parameters), then drops the prefix cache.
 * ``lora``: the adapter is written to a folder and served as a ``LoRARequest`` with a new
   id per version (for large models on GPUs, where pushing the full weights is the cost;
-  on this CPU vLLM's LoRA path is 2.4x slower than merged weights).
+  on this CPU vLLM's LoRA path is 4.3x slower than merged weights, same samples).
 
 Either way a worker on another node receives the adapter tensors (bytes), never a path.
 
