@@ -7,7 +7,20 @@ every benchmark records this share next to its figures.
 from __future__ import annotations
 
 import os
+import platform
 import time
+from pathlib import Path
+
+
+def cpu_name() -> str:
+    """The CPU's model name (/proc/cpuinfo), recorded beside every benchmark's figures."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
 
 
 class CpuMonitor:

@@ -59,6 +59,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from cpu_monitor import cpu_name  # noqa: E402  (bench/ is on the path when run as a script)
+
 MODEL = {"source": "smollm2", "dtype": "float32", "device": "cpu", "adapter": None}
 PROMPT: dict = {}
 TEMPERATURE = 1.0
@@ -66,16 +68,6 @@ TEMPERATURE = 1.0
 
 def _load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _ratios(result: dict) -> dict:
@@ -407,7 +399,7 @@ def main(argv: list[str] | None = None) -> dict:
     tasks, builder = make_tasks(scenes)
     result: dict = {
         "benchmark": "grpo_bench", "model": MODEL, "prompt": args.prompt, "engines": engines,
-        "temperature": TEMPERATURE, "cpu": _cpu_name(), "device": args.device,
+        "temperature": TEMPERATURE, "cpu": cpu_name(), "device": args.device,
         "prompts": args.prompts, "group_size": args.group_size, "max_new_tokens": args.max_new_tokens,
         "scenes": [s.id for s in scenes], "rows": [builder.expected_rows(s) for s in scenes],
         "machine": {"platform": platform.platform(), "python": platform.python_version(),

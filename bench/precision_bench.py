@@ -38,6 +38,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import torch  # noqa: E402
+from cpu_monitor import cpu_name  # noqa: E402  (bench/ is on the path when run as a script)
 
 from trainer import precision  # noqa: E402
 
@@ -117,7 +118,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2, help="torch threads of the SFT and generation runs")
     args = ap.parse_args()
     info = precision.cpu_bf16()
-    result = {"cpu": _cpu_name(), "torch_capability": str(torch.backends.cpu.get_cpu_capability()),
+    result = {"cpu": cpu_name(), "torch_capability": str(torch.backends.cpu.get_cpu_capability()),
               "decision": {"bf16_fast": info.fast, "reason": info.reason,
                            "model_dtype_auto": precision.dtype_name(
                                precision.storage_dtype("auto", torch.device("cpu")))},
@@ -143,16 +144,6 @@ def main() -> None:
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
     print(json.dumps(result, indent=1))
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 if __name__ == "__main__":

@@ -514,16 +514,22 @@ def max_new_tokens_for(tokenizer: Any, rows: int, gen_cfg: Mapping[str, Any] | N
     return header + int(rows) * int(per_row) + margin
 
 
+def check_sampling(gen_cfg: GenerationConfig) -> bool:
+    """Whether ``gen_cfg`` samples; a usable temperature and top_p when it does (both engines)."""
+    sample = bool(gen_cfg.do_sample)
+    if sample and (gen_cfg.temperature <= 0 or not 0 < gen_cfg.top_p <= 1):
+        raise ModelError(f"generation: temperature={gen_cfg.temperature} must be > 0 and "
+                         f"top_p={gen_cfg.top_p} in (0, 1] when do_sample=true")
+    return sample
+
+
 def _generation_config(tokenizer: Any, gen_cfg: Mapping[str, Any] | None, max_new: int) -> Any:
     from transformers import GenerationConfig as HFGenerationConfig
 
     gen_cfg = GenerationConfig.from_cfg(gen_cfg)
-    sample = bool(_get(gen_cfg, "do_sample", False))
+    sample = check_sampling(gen_cfg)
     temperature = float(_get(gen_cfg, "temperature", 1.0))
     top_p = float(_get(gen_cfg, "top_p", 1.0))
-    if sample and (temperature <= 0 or not 0 < top_p <= 1):
-        raise ModelError(f"generation: temperature={temperature} must be > 0 and "
-                         f"top_p={top_p} in (0, 1] when do_sample=true")
     common = dict(max_new_tokens=max_new, eos_token_id=stop_token_ids(tokenizer),
                   pad_token_id=tokenizer.pad_token_id, num_beams=1,
                   repetition_penalty=float(_get(gen_cfg, "repetition_penalty", 1.0)))
@@ -697,10 +703,7 @@ def engine_generate(engine: Any, tok: Any, prompts: Sequence[Sequence[Mapping[st
                          "the vllm engine supports 1 (off) only; use engine=hf")
     ids = [prompt_ids(tok, p, prefill) for p in prompts]
     budgets = [max_new_tokens_for(tok, 0 if fixed_budget else r, gen_cfg) for r in rows]
-    sample = bool(gen_cfg.do_sample)
-    if sample and (gen_cfg.temperature <= 0 or not 0 < gen_cfg.top_p <= 1):
-        raise ModelError(f"generation: temperature={gen_cfg.temperature} must be > 0 and "
-                         f"top_p={gen_cfg.top_p} in (0, 1] when do_sample=true")
+    sample = check_sampling(gen_cfg)
     regexes = [exact_rows_regex(r, prefill) for r in rows] if gen_cfg.exact_rows and not fixed_budget else None
     stops = stop_token_ids(tok)
     out = engine.sample(ids, n_samples, max_tokens=budgets,
