@@ -25,8 +25,10 @@ setup: $(STAMP)
 demo: $(STAMP)
 	HF_HUB_OFFLINE=1 $(BIN)/narrowpass demo out=demo_out
 
+# lint-imports: the one-way layer contract of pyproject.toml (no import up a layer, no circles).
 # NARROWPASS_REQUIRE_VLLM=1: the vLLM engine's tests run (a missing engine fails, never skips).
 test: $(STAMP)
+	$(BIN)/lint-imports --no-cache
 	HF_HUB_OFFLINE=1 NARROWPASS_REQUIRE_VLLM=1 $(BIN)/python -m pytest
 
 bench: $(STAMP)
@@ -43,7 +45,8 @@ bench: $(STAMP)
 	$(BIN)/python bench/grpo_bench.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check geomjax trainer rollout_workers tests bench
+	$(BIN)/ruff check geomjax lmpolicy rollout_workers trainer narrowpass tests bench
+	$(BIN)/lint-imports --no-cache
 
 clean:
 	rm -rf $(VENV) demo_out .pytest_cache .hypothesis

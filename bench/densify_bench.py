@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geomjax.compose import scene_ranges
+from narrowpass.compose import scene_ranges
 
 ROOT = Path(__file__).resolve().parent.parent
 for _path in (ROOT, ROOT / "bench"):
@@ -207,7 +207,7 @@ def format_table(res: dict) -> str:
 def run_benchmark(quick: bool = False, out: str | os.PathLike | None = None,
                   n_id: int | None = None, n_ood: int | None = None,
                   n_plans: int | None = None, jax_cache: str | None = None) -> dict:
-    from geomjax.datasets import resolve_cache_dir, use_compilation_cache
+    from narrowpass.data.demos import resolve_cache_dir, use_compilation_cache
 
     use_compilation_cache(resolve_cache_dir(jax_cache))
     t_all = time.perf_counter()

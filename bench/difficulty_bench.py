@@ -29,8 +29,8 @@ sys.path.insert(0, str(ROOT))
 
 
 def _densifier(name: str):
-    from geomjax.compose import compose
     from geomjax.densify import Densifier, DensifyConfig
+    from narrowpass.compose import compose
 
     preset = compose("densify_cmd", [f"densify={name}"], allow_missing=True).densify
     return Densifier(DensifyConfig.from_cfg(preset))
@@ -51,7 +51,7 @@ def main() -> None:
     from geomjax.expert import Expert, ExpertConfig
     from geomjax.kernels import KernelConfig
     from geomjax.scene import load_scenes
-    from trainer.policies import make_policy, straight_waypoints
+    from narrowpass.eval.policies import make_policy, straight_waypoints
 
     skip = set(filter(None, args.skip.split(",")))
     kernel = KernelConfig(collision="exact")

@@ -3,7 +3,7 @@ same ID and OOD scenes, side by side, and the base SmolLM2's speed per answer.
 
     python bench/eval_bench.py [--quick] [--n-id 10 --n-ood 10] [--out bench/results/eval.json]
 
-Every policy goes through the real harness (trainer.evaluate: answer, parse, densify,
+Every policy goes through the real harness (narrowpass.eval.harness: answer, parse, densify,
 verify), so the time per scene is what `narrowpass eval` costs. JAX compiles happen on a
 warm-up scene first and are not counted. Writes JSON and prints a table.
 """
@@ -27,8 +27,8 @@ POLICIES = ("expert", "astar_full", "prm_subgoal", "rrtconnect", "straight")
 
 
 def _scenes(n_id: int, n_ood: int, seed: int):
-    from geomjax.compose import compose, scene_ranges
     from geomjax.generator import generate_scenes, load_ranges
+    from narrowpass.compose import compose, scene_ranges
 
     objects = compose("scenes_cmd", []).objects
     out = []
@@ -40,7 +40,7 @@ def _scenes(n_id: int, n_ood: int, seed: int):
 def _policy_cfg(name: str):
     from omegaconf import OmegaConf
 
-    from geomjax.compose import compose
+    from narrowpass.compose import compose
 
     cfg = OmegaConf.to_container(compose("eval_cmd", [f"policy={name}"]), resolve=True)
     return cfg, {"expert": cfg.get("expert"), "planner": cfg["policy"].get("planner"),
@@ -49,9 +49,9 @@ def _policy_cfg(name: str):
 
 
 def bench_policy(name: str, scenes, warm, log) -> dict:
-    from trainer.evaluate import EvalSettings, evaluate
-    from trainer.policies import make_policy
-    from trainer.scoring import scorer_from_cfg
+    from lmpolicy.answer_scoring import scorer_from_cfg
+    from narrowpass.eval.harness import EvalSettings, evaluate
+    from narrowpass.eval.policies import make_policy
 
     full, pcfg = _policy_cfg(name)
     scorer = scorer_from_cfg(full)
@@ -83,7 +83,7 @@ def bench_policy(name: str, scenes, warm, log) -> dict:
 
 def bench_llm(scenes, log) -> dict:
     """Base SmolLM2 through the llm policy: time per answer and new tokens per second."""
-    from trainer.policies import make_policy
+    from narrowpass.eval.policies import make_policy
 
     _, pcfg = _policy_cfg("llm")
     t0 = time.perf_counter()

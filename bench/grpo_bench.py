@@ -92,8 +92,9 @@ def bench_scenes(n: int):
     """The first ``n`` ID scenes of seed 0 (hard: narrow thin walls, zig-zag corridors)."""
     from omegaconf import OmegaConf
 
-    from geomjax.compose import conf_dir, scene_ranges
+    from geomjax.config import conf_dir
     from geomjax.generator import generate_scenes, load_ranges
+    from narrowpass.compose import scene_ranges
 
     ranges = OmegaConf.to_container(scene_ranges("id"))
     objects = OmegaConf.to_container(OmegaConf.load(conf_dir() / "objects" / "default.yaml"))
@@ -101,8 +102,8 @@ def bench_scenes(n: int):
 
 
 def make_tasks(scenes):
+    from lmpolicy.prompts import PromptBuilder
     from rollout_workers.types import RolloutTask
-    from trainer.prompts import PromptBuilder
 
     builder = PromptBuilder(PROMPT or None)
     return [RolloutTask(index=i, scene=s.model_dump(mode="json"), messages=builder.messages(s),
@@ -113,7 +114,7 @@ def worker_spec(max_new: int, threads: int, **extra):
     from dataclasses import asdict
 
     from rollout_workers.worker import WorkerSpec
-    from trainer.sft import SFTConfig
+    from trainer.sft_config import SFTConfig
 
     lora = {k: v for k, v in asdict(SFTConfig()).items()
             if k in ("lora_r", "lora_alpha", "lora_dropout", "target_modules", "seed")}
@@ -123,10 +124,11 @@ def worker_spec(max_new: int, threads: int, **extra):
 
 def fresh_weights():
     """The learner's side: the adapter's own tensors (or the same fresh LoRA), version 1."""
+    from lmpolicy.loading import load_model
+    from lmpolicy.lora import add_lora
     from rollout_workers.types import AdapterWeights
     from rollout_workers.worker import lora_state
-    from trainer.models import load_model
-    from trainer.sft import SFTConfig, add_lora
+    from trainer.sft_config import SFTConfig
 
     if MODEL.get("adapter"):
         model = load_model(MODEL).model
@@ -215,7 +217,7 @@ def scoring_parsed_run(scenes, builder, group_size: int, generate_s: float | Non
     import numpy as np
 
     from geomjax.runtime import resolve_cache_dir, use_compilation_cache
-    from trainer.scoring import Scorer
+    from lmpolicy.answer_scoring import Scorer
 
     use_compilation_cache(resolve_cache_dir("auto"))
     rng = np.random.default_rng(0)
@@ -258,9 +260,10 @@ def trl_run(scenes, builder, group_size: int, max_new: int, full_step: bool, thr
     from datasets import Dataset
     from trl import GRPOConfig, GRPOTrainer
 
-    from trainer.models import load_model
+    from lmpolicy.loading import load_model
+    from lmpolicy.lora import add_lora
     from trainer.rewards import NarrowpassReward
-    from trainer.sft import SFTConfig, add_lora
+    from trainer.sft_config import SFTConfig
 
     torch.set_num_threads(threads)
     if MODEL.get("adapter"):  # the same SFT adapter, trainable as GRPO would train it
@@ -326,9 +329,9 @@ def eval_run(scenes, engine: str, threads: int, max_new: int) -> dict:
     """``narrowpass eval policy=llm`` (greedy) on ``scenes`` with ``engine``, in-process."""
     import torch
 
-    from trainer.evaluate import EvalSettings, evaluate
-    from trainer.policies import make_policy
-    from trainer.scoring import Scorer
+    from lmpolicy.answer_scoring import Scorer
+    from narrowpass.eval.harness import EvalSettings, evaluate
+    from narrowpass.eval.policies import make_policy
 
     torch.set_num_threads(threads)
     t = time.perf_counter()
@@ -384,8 +387,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     from omegaconf import OmegaConf
 
-    from geomjax.compose import compose
-    from rollout_workers.engines import vllm_installed
+    from lmpolicy.engines import vllm_installed
+    from narrowpass.compose import compose
     from rollout_workers.ray_session import RayConfig, start_ray
 
     started = time.perf_counter()
@@ -405,7 +408,9 @@ def main(argv: list[str] | None = None) -> dict:
         "machine": {"platform": platform.platform(), "python": platform.python_version(),
                     "cpu_count": os.cpu_count(), "loadavg_at_start": _load()},
     }
-    from trainer.models import load_tokenizer, prompt_ids, smollm2_folder
+    from lmpolicy.chat import prompt_ids
+    from lmpolicy.gguf_cache import smollm2_folder
+    from lmpolicy.loading import load_tokenizer
 
     tok = load_tokenizer(smollm2_folder())
     result["prompt_tokens"] = [len(prompt_ids(tok, t.messages)) for t in tasks]

@@ -1,6 +1,6 @@
 """Benchmark of the base SmolLM2-135M-Instruct on this CPU: one scene prompt, greedy and sampled.
 
-What is measured (``trainer.models`` end to end, after a short warm-up call):
+What is measured (``lmpolicy`` loading and generation end to end, after a short warm-up call):
 
 * load: ``load_model(model=smollm2)`` from the cached conversion (the first run converts
   the GGUF, ~20 s, reported separately as ``convert_s``);
@@ -15,7 +15,7 @@ What is measured (``trainer.models`` end to end, after a short warm-up call):
   (other agents' load on a shared CPU only ever slows a run down), the median is kept;
 * for each dtype in ``--dtypes`` (float32 and bfloat16: this CPU may have AMX-BF16).
 
-The base model does not write the CSV (STACK.md); it rarely stops by itself, so the
+The base model does not write the CSV; it rarely stops by itself, so the
 answers run to the budget and the numbers are a worst case per answer. The machine is
 shared: the load average at the start is recorded next to the numbers.
 
@@ -37,7 +37,7 @@ import sys
 import time
 from pathlib import Path
 
-from geomjax.compose import scene_ranges
+from narrowpass.compose import scene_ranges
 
 ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
@@ -46,14 +46,17 @@ if str(ROOT) not in sys.path:
 import torch  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
-from trainer import models  # noqa: E402
-from trainer.parsing import parse_waypoints  # noqa: E402
-from trainer.prompts import PromptBuilder  # noqa: E402
+from lmpolicy.chat import max_new_tokens_for, prompt_ids  # noqa: E402
+from lmpolicy.generation import generate, generate_detailed  # noqa: E402
+from lmpolicy.gguf_cache import smollm2_folder  # noqa: E402
+from lmpolicy.loading import load_model  # noqa: E402
+from lmpolicy.parsing import parse_waypoints  # noqa: E402
+from lmpolicy.prompts import PromptBuilder  # noqa: E402
 
 
 def scene_prompt():
     """The benchmark's scene (first 3-opening ID scene of seed 0) and its messages."""
-    from geomjax.compose import conf_dir
+    from geomjax.config import conf_dir
     from geomjax.generator import generate_scenes, load_ranges
 
     ranges = OmegaConf.to_container(scene_ranges("id"))
@@ -72,15 +75,15 @@ def _timed(fn):
 
 def bench_dtype(dtype: str, messages, rows: int, max_new: int | None, reps: int) -> dict:
     """Load in ``dtype`` and time prefill, greedy and 4 samples on the scene prompt."""
-    loaded, load_s = _timed(lambda: models.load_model({"source": "smollm2", "dtype": dtype,
+    loaded, load_s = _timed(lambda: load_model({"source": "smollm2", "dtype": dtype,
                                                        "device": "cpu"}))
     tok = loaded.tokenizer
     gen = OmegaConf.to_container(OmegaConf.load(ROOT / "conf" / "generation" / "default.yaml"))
     if max_new is not None:
         gen["max_new_tokens"] = max_new
-    budget = models.max_new_tokens_for(tok, rows, gen)
-    ids = torch.tensor([models.prompt_ids(tok, messages)])
-    models.generate(loaded, [messages], {**gen, "max_new_tokens": 4}, expected_rows=rows)  # warm-up
+    budget = max_new_tokens_for(tok, rows, gen)
+    ids = torch.tensor([prompt_ids(tok, messages)])
+    generate(loaded, [messages], {**gen, "max_new_tokens": 4}, expected_rows=rows)  # warm-up
     prefill = []
     for _ in range(5):
         with torch.inference_mode():
@@ -95,7 +98,7 @@ def bench_dtype(dtype: str, messages, rows: int, max_new: int | None, reps: int)
     for name, (cfg, n) in settings.items():
         times, comps = [], []
         for _ in range(reps):
-            out, sec = _timed(lambda cfg=cfg, n=n: models.generate_detailed(
+            out, sec = _timed(lambda cfg=cfg, n=n: generate_detailed(
                 loaded, [messages], cfg, n_samples=n, expected_rows=rows))
             times.append(sec)
             comps = out[0]  # same seed, same answers every repeat
@@ -128,7 +131,7 @@ def run_benchmark(quick: bool = False, out: Path | None = None,
                   dtypes: list[str] | None = None) -> dict:
     """Run the benchmark; write the JSON to ``out`` (if given) and return it."""
     dtypes = dtypes or (["float32"] if quick else ["float32", "bfloat16"])
-    _, convert_s = _timed(lambda: models.smollm2_folder({}))
+    _, convert_s = _timed(lambda: smollm2_folder({}))
     scene, builder, messages = scene_prompt()
     rows = builder.expected_rows(scene)
     results = {

@@ -31,9 +31,10 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from geomjax.baselines import make_planner
-from geomjax.compose import compose, conf_dir, scene_ranges
+from geomjax.config import conf_dir
 from geomjax.generator import generate_scenes, load_ranges
 from geomjax.verifier import Case, Verifier
+from narrowpass.compose import compose, scene_ranges
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,6 +1,6 @@
 """fp32 against bf16 on this CPU, side by side in one run, next to what ``auto`` decides.
 
-The precision decision (:mod:`trainer.precision`) reads the CPU's flags; this script checks
+The precision decision (:mod:`lmpolicy.precision`) reads the CPU's flags; this script checks
 it with the three numbers that matter, each measured for both dtypes one right after the
 other (the machines are noisy: ratios from one run, absolute figures beside them):
 
@@ -40,7 +40,7 @@ if str(ROOT) not in sys.path:
 import torch  # noqa: E402
 from cpu_monitor import cpu_name  # noqa: E402  (bench/ is on the path when run as a script)
 
-from trainer import precision  # noqa: E402
+from lmpolicy import precision  # noqa: E402
 
 
 def matmul_ms(dtype: torch.dtype, repeats: int) -> float:
@@ -59,7 +59,7 @@ def matmul_ms(dtype: torch.dtype, repeats: int) -> float:
 def sft_step_s(data: str, dtype: str, steps: int, threads: int) -> dict:
     from omegaconf import OmegaConf
 
-    from geomjax.compose import compose
+    from narrowpass.compose import compose
     from trainer.sft import train
 
     mixed = "bf16" if dtype == "bfloat16" else "no"
@@ -79,9 +79,11 @@ def sft_step_s(data: str, dtype: str, steps: int, threads: int) -> dict:
 
 
 def greedy_tokens_per_s(dtype: str, n_prompts: int, new_tokens: int, threads: int) -> dict:
-    from geomjax.compose import compose
-    from trainer.models import GenerationConfig, generate_detailed, load_model
-    from trainer.prompts import PromptBuilder
+    from lmpolicy.generation import generate_detailed
+    from lmpolicy.loading import load_model
+    from lmpolicy.model_config import GenerationConfig
+    from lmpolicy.prompts import PromptBuilder
+    from narrowpass.compose import compose
 
     torch.set_num_threads(threads)
     cfg = compose("eval_cmd", ["prompt=compact", f"model.dtype={dtype}"])
@@ -102,8 +104,9 @@ def greedy_tokens_per_s(dtype: str, n_prompts: int, new_tokens: int, threads: in
 def _scenes(n: int):
     from omegaconf import OmegaConf
 
-    from geomjax.compose import conf_dir, scene_ranges
+    from geomjax.config import conf_dir
     from geomjax.generator import generate_scenes, load_ranges
+    from narrowpass.compose import scene_ranges
 
     ranges = load_ranges(OmegaConf.to_container(scene_ranges("id")))
     objects = OmegaConf.to_container(OmegaConf.load(conf_dir() / "objects" / "default.yaml"))

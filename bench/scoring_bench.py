@@ -3,7 +3,7 @@
     python bench/scoring_bench.py [--scenes 8] [--groups 1,4,8,16] [--out bench/results/scoring.json]
 
 The GRPO reward scores G sampled completions of one prompt; this measures the shared
-pipeline (trainer.scoring: parse + densify + verify) on such groups. The answers are
+pipeline (lmpolicy.answer_scoring: parse + densify + verify) on such groups. The answers are
 model-like samples: K waypoints per opening across each corridor with Gaussian noise
 (sigma 0.08 m, 0.15 rad), one in eight of them made unparseable. For every G the same
 answers are scored (a) as one group, ``score_texts(scene, texts)``, and (b) one at a time,
@@ -91,9 +91,9 @@ def main() -> None:
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "scoring.json"))
     args = ap.parse_args()
 
-    from geomjax.compose import compose, scene_ranges
     from geomjax.generator import generate_scenes, load_ranges
-    from trainer.scoring import scorer_from_cfg
+    from lmpolicy.answer_scoring import scorer_from_cfg
+    from narrowpass.compose import compose, scene_ranges
 
     cfg = compose("eval_cmd", ["runtime.compile_cache=null"])
     objects = compose("scenes_cmd", []).objects

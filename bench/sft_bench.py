@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT))
 def _cfg(data: str, out: str, overrides: list[str]) -> dict:
     from omegaconf import OmegaConf
 
-    from geomjax.compose import compose
+    from narrowpass.compose import compose
 
     return OmegaConf.to_container(compose("sft_cmd", [f"data={data}", f"out={out}", *overrides]),
                                   resolve=True)
@@ -73,9 +73,10 @@ def trl_run(data: str, steps: int, mp: str, threads: int) -> dict:
     from trl import SFTConfig as TRLConfig
     from trl import SFTTrainer
 
-    from trainer.models import chat_text, load_model
-    from trainer.prompts import PromptBuilder
-    from trainer.sft import SFTConfig
+    from lmpolicy.chat import chat_text
+    from lmpolicy.loading import load_model
+    from lmpolicy.prompts import PromptBuilder
+    from trainer.sft_config import SFTConfig
     from trainer.sft_data import completion_text, load_demos, tokenize_example
 
     torch.set_num_threads(threads)
@@ -130,10 +131,10 @@ def refresh(data: str, n: int, threads: int) -> dict:
     import torch
     from omegaconf import OmegaConf
 
-    from geomjax.compose import compose_command
-    from trainer.models import load_model
-    from trainer.prompts import PromptBuilder
-    from trainer.scoring import scorer_from_cfg
+    from lmpolicy.answer_scoring import scorer_from_cfg
+    from lmpolicy.loading import load_model
+    from lmpolicy.prompts import PromptBuilder
+    from narrowpass.compose import compose_command
     from trainer.sft import refresh_notes
     from trainer.sft_data import load_demos
 

@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 def narrowpass(args: list[str], timeout: float) -> tuple[float, str]:
     start = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "geomjax.cli", *args], capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "narrowpass", *args], capture_output=True,
                           text=True, timeout=timeout, cwd=ROOT)
     if proc.returncode:
         raise SystemExit(f"narrowpass {' '.join(args)} failed:\n{proc.stderr[-3000:]}")

@@ -2,5 +2,5 @@
 
 Shipping the YAML files and prompt templates as package data means a wheel install and
 a Ray worker on another node find them with :mod:`importlib.resources`, never through
-the source tree (see :func:`geomjax.compose.conf_dir`).
+the source tree (see :func:`narrowpass.compose.conf_dir`).
 """

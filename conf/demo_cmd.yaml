@@ -21,3 +21,7 @@ llm_prompt: compact      # prompt of every model row: SFT, GRPO and their evalua
 figures: 1               # best / worst scenes drawn per policy
 plot_scenes: 4           # scenes in scenes.png
 compare_scenes: 2        # scenes in comparison.png (every policy's plan side by side)
+hydra:                     # used by -m only (a sweep: Hydra's sweeper and launcher run the command once per run)
+  sweep:
+    dir: ${out}/multirun   # Hydra's record of the sweep: multirun.yaml, and N/.hydra/overrides.yaml for run N
+    subdir: ${hydra.job.num}

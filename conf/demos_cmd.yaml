@@ -20,3 +20,7 @@ max_draw_factor: 1.5    # train: give up after drawing n_train * this + 20 scene
 jobs: 2                 # worker processes (1: in this process); output is the same for any value
 chunk: 4                # scenes per task sent to a worker
 progress: auto          # tqdm progress bar: true, false, or auto (when stderr is a terminal)
+hydra:                     # used by -m only (a sweep: Hydra's sweeper and launcher run the command once per run)
+  sweep:
+    dir: ${out}/multirun   # Hydra's record of the sweep: multirun.yaml, and N/.hydra/overrides.yaml for run N
+    subdir: ${hydra.job.num}

@@ -15,3 +15,7 @@ defaults:
   - _self_
 scenes: null               # required: JSONL of scenes (or demos records {"scene": ...}); may mix ID and OOD
 out: eval_out              # DIR: DIR/<policy>/scenes.jsonl, metrics.json, figures; DIR/table.md
+hydra:                     # used by -m only (a sweep: Hydra's sweeper and launcher run the command once per run)
+  sweep:
+    dir: ${out}/multirun   # Hydra's record of the sweep: multirun.yaml, and N/.hydra/overrides.yaml for run N
+    subdir: ${hydra.job.num}

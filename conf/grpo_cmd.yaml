@@ -27,4 +27,4 @@ hydra:                     # used by -m only (a single run composes without Hydr
     chdir: false           # runs keep the working directory (relative paths mean the same in every run)
   callbacks:
     grpo_summary:          # writes DIR/summary.csv and DIR/summary.md when the sweep ends
-      _target_: trainer.sweep.SweepSummary
+      _target_: narrowpass.multirun.SweepSummary

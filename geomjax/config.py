@@ -9,11 +9,13 @@ bool by accident (``"false"`` is rejected for a bool field, not read as ``True``
 
 from __future__ import annotations
 
+import os
 import types
 import typing
 from collections.abc import Iterable, Mapping
 from dataclasses import fields
 from functools import cache
+from pathlib import Path
 
 
 @cache
@@ -109,3 +111,32 @@ def check_fields(config, group: str, checks: Iterable[tuple[bool, str, str]],
     for ok, key, what in checks:
         if not ok:
             raise error(f"{group}.{key}={getattr(config, key)!r}: {what}")
+
+
+# ------------------------------------------------------------------------------------
+# the config tree: shipped in the package ``narrowpass_conf`` (the repository's conf/)
+
+CONF_PACKAGE = "narrowpass_conf"
+
+
+@cache
+def conf_dir() -> Path:
+    """The config tree's folder: $NARROWPASS_CONF, else the installed package data."""
+    override = os.environ.get("NARROWPASS_CONF")
+    if override:
+        return Path(override).resolve()
+    from importlib.resources import files
+
+    return Path(str(files(CONF_PACKAGE))).resolve()
+
+
+def conf_path(*parts: str) -> Path:
+    """A file of the config tree, e.g. ``conf_path("prompt", "default.jinja")``."""
+    return conf_dir().joinpath(*parts)
+
+
+def load_yaml(*parts: str) -> dict:
+    """One YAML file of the tree as a plain dict (tests and benchmarks read presets so)."""
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(OmegaConf.load(conf_path(*parts)), resolve=True)

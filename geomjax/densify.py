@@ -1,6 +1,6 @@
 """The densifier: P = [start, w1..wn, goal] into dense states that obey C4.
 
-DESIGN.md "Densifier": each segment P[k] -> P[k+1] is planned on an SE(2) lattice
+docs/densifier.md: each segment P[k] -> P[k+1] is planned on an SE(2) lattice
 (geomjax.lattice) inside a search window with an expansion budget; a segment with no
 path falls back to straight interpolation at the step limit, so the failure shows in
 verification (and costs reward) rather than vanishing. Every waypoint appears exactly,

@@ -1,6 +1,6 @@
 """The automatic expert: whole-scene plans turned into K waypoints per opening.
 
-DESIGN.md "Demonstrations": the expert plans each scene as a whole, start to goal through
+docs/design.md#demonstrations: the expert plans each scene as a whole, start to goal through
 every opening in one A* run on the densifier's SE(2) lattice, so the pose in which the
 object leaves one opening is one from which the next can be reached. From that dense path
 it extracts exactly K = ``waypoints_per_opening`` waypoints per opening (entry before the

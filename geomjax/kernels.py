@@ -1,6 +1,6 @@
 """JAX kernels of the geometric verifier: checks C1-C4, first failure, cost and reward.
 
-Semantics are fixed by DESIGN.md ("Verifier semantics", "Violation cost and reward"); the
+Semantics are fixed by docs/design.md ("Verifier semantics", "Violation cost and reward"); the
 plain NumPy loop reference in ``tests/reference.py`` implements the same text and the
 property tests hold the two together.
 
@@ -40,7 +40,7 @@ from geomjax.batch import BATCH_BUCKETS, VerifyBatch, bucket_pow2
 
 CollisionMode = Literal["exact", "vertex"]
 
-# Violation codes, in the order of DESIGN.md's verdict strings (0 = feasible).
+# Violation codes, in the order of the verdict strings (docs/design.md#verdict; 0 = feasible).
 VIOLATIONS: tuple[str | None, ...] = (
     None,
     "out_of_workspace",
@@ -241,7 +241,7 @@ def _vertex_pair_terms(gx, gy, gphi, verts, rect):
     """Polygon vertices in the closed rectangle, and their C_o cost, one pair per lane.
 
     Layout as :func:`_edge_terms`. Cost: per vertex inside, (distance to the nearest face)^2,
-    DESIGN.md's reading of the paper's swapped d_s. Padded vertices are copies of the last
+    our reading of the paper's swapped d_s (docs/design.md#the-papers-sign-slip). Padded vertices are copies of the last
     real one, so they are weighted 0 by the per-pair vertex mask (row 2 of ``verts``).
     """
     vx, vy, vmask = verts[0], verts[1], verts[2]
@@ -515,7 +515,7 @@ def _run(batch: VerifyBatch, cfg: KernelConfig, corners: int):
 
 
 def _first_failure(c1, c2, c3, c4):
-    """First (index, code) in DESIGN.md order: at each h, C4, C3, C1, then C2."""
+    """First (index, code) in the check order of docs/design.md#check-order: at each h, C4, C3, C1, then C2."""
     code = jnp.where(c4, CODE_C4, jnp.where(c3, CODE_C3, jnp.where(c1, CODE_C1,
                      jnp.where(c2, CODE_C2, 0)))).astype(jnp.int32)
     # One min-reduction over a key that orders by index and carries the code: cheaper on

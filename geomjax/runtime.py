@@ -55,7 +55,7 @@ def configure(cfg: Mapping | None) -> str | None:
     """Apply a composed command config: its ``runtime`` group and ``verifier.dtype``.
 
     Returns the compilation-cache folder in use (None when off). Every command calls it
-    right after composing its config (:func:`geomjax.compose.compose_command`).
+    right after composing its config (:func:`narrowpass.compose.compose_command`).
     """
     runtime = (cfg or {}).get("runtime") or {}
     cache_dir = resolve_cache_dir(runtime.get("compile_cache", "auto"))

@@ -1,4 +1,4 @@
-"""The scene contract of DESIGN.md as validated pydantic models, with JSON / JSONL I/O.
+"""The scene contract (docs/design.md#scene-contract) as validated pydantic models, with JSON / JSONL I/O.
 
 A scene is user input (hand-written, generated, or produced by another tool), so every
 rule the verifier relies on is checked here once: finite numbers, ordered intervals, a
@@ -9,6 +9,7 @@ raises :class:`SceneError` whose message names the file, the line (JSONL) and th
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Annotated, Any
@@ -105,7 +106,7 @@ Pose = tuple[FiniteFloat, FiniteFloat, FiniteFloat]
 
 
 class Scene(_Strict):
-    """One planning problem; field names and meaning are DESIGN.md's contract."""
+    """One planning problem; field names and meaning are docs/design.md#scene-contract."""
 
     id: str = Field(min_length=1)
     split: Annotated[str, StringConstraints(min_length=1, max_length=64, pattern=r"^\S+$")]  # a free label: id, ood, val, lab-2026 ...
@@ -274,3 +275,21 @@ def save_scenes(scenes: Iterable[Scene], path: str | Path) -> int:
 def save_scene(scene: Scene, path: str | Path) -> None:
     """Write one scene as an indented .json file."""
     Path(path).write_text(json.dumps(scene.model_dump(mode="json"), indent=2) + "\n")
+
+
+def load_eval_scenes(path: str | os.PathLike, limit: int | None, *, key: str = "scenes",
+                     error: type[Exception] = SceneError) -> list[Scene]:
+    """Scenes of an evaluation (or training) file: scene lines, or demos records
+    ``{"scene": ...}``; ``key`` is the setting that named the file, for the errors."""
+    scenes = []
+    for scene in iter_scenes(path):
+        if limit is not None and len(scenes) >= limit:
+            break
+        scenes.append(scene)
+    if not scenes:
+        raise error(f"{key}={path}: the file holds no scenes")
+    ids = [s.id for s in scenes]
+    if len(set(ids)) != len(ids):
+        dup = next(i for i in ids if ids.count(i) > 1)
+        raise error(f"{key}={path}: scene id {dup!r} appears twice (ids key the records)")
+    return scenes

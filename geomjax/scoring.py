@@ -1,8 +1,8 @@
 """The geometry half of the one scoring pipeline: plans in, densified states and verdicts out.
 
-DESIGN.md "Scoring": answer text (or waypoints, or dense states) -> parse -> densify ->
+docs/scoring.md: answer text (or waypoints, or dense states) -> parse -> densify ->
 verify -> a typed result. This module is everything after the parse; the text front
-(:mod:`trainer.scoring`) adds parsing, reward 0 for unparsed answers and failure notes.
+(:mod:`lmpolicy.answer_scoring`) adds parsing, reward 0 for unparsed answers and failure notes.
 ``narrowpass verify``, ``densify``, ``plot``, ``record``, evaluation, SFT notes and the
 GRPO reward all come through here, so they cannot disagree.
 
@@ -55,7 +55,7 @@ def as_plan(plan) -> PlanInput:
 class PlanScore:
     """A scored plan: what was given, the dense states it became, and the verdict.
 
-    ``verdict`` is DESIGN.md's dict (``first_fail_waypoint`` present for waypoint plans),
+    ``verdict`` is the verdict dict (docs/design.md#verdict) (``first_fail_waypoint`` present for waypoint plans),
     None when there was no plan; ``reward`` is then 0.
     """
 
@@ -90,7 +90,7 @@ def _round(a: np.ndarray | None, decimals: int) -> list | None:
 class ScoringConfig:
     """Everything that decides a score: verifier, reward, densifier, parsing.
 
-    One dtype: ``verifier.dtype`` is also the densifier's (DESIGN.md's single setting).
+    One dtype: ``verifier.dtype`` is also the densifier's (one setting: docs/design.md#scoring).
     """
 
     verifier: VerifierConfig = field(default_factory=VerifierConfig)

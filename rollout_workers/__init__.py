@@ -1,7 +1,7 @@
 """GRPO rollout workers: sample G completions per prompt, score them, hand back groups.
 
 * :mod:`rollout_workers.types`: the learner/worker contract (tasks, groups, weights).
-* :mod:`rollout_workers.sampling`: the decode loop (per-task random streams, log-probs).
+* :mod:`lmpolicy.sampling`: the decode loop (per-task random streams, log-probs).
 * :mod:`rollout_workers.worker`: :class:`WorkerSpec` and :class:`RolloutWorker`.
 * :mod:`rollout_workers.ray_session`: starting or joining Ray (:class:`RayConfig`).
 * :mod:`rollout_workers.pool`: :class:`RayRolloutPool` and :class:`LocalRolloutPool`.

@@ -25,7 +25,7 @@ replacements. A call that needs more than ``max_restarts`` replacements fails wi
 :class:`RolloutPoolError` rather than looping on a worker that cannot live (out of
 memory, say).
 
-CPUs: actors ask for fractional CPUs (STACK.md: two actors of 1 CPU each fill a 2-core
+CPUs: actors ask for fractional CPUs (measured: two actors of 1 CPU each fill a 2-core
 box, and any further actor, a replacement included, waits forever). The default leaves
 room for two more workers' worth, so a replacement always schedules. Threads are the
 spec's ``threads`` (set in each worker), not Ray's logical CPUs.

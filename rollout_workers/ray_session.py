@@ -1,7 +1,7 @@
 """Starting or joining Ray for the rollout pool, sized for small machines.
 
-DESIGN.md "GRPO": a local Ray instance starts by itself; ``ray.address=...`` joins a
-cluster. What STACK.md measured on a 2-core box decides the defaults: the dashboard is
+docs/design.md#grpo: a local Ray instance starts by itself; ``ray.address=...`` joins a
+cluster. What was measured on a 2-core box decides the defaults: the dashboard is
 off (with it, 20 processes and 670 MB; without, about 450 MB and no leftover children
 after shutdown), the object store is a fraction of RAM instead of Ray's 30 %, and Ray's
 files go under ``temp_dir`` when set instead of /tmp/ray. Ray 2.61 cannot be confined to

@@ -14,7 +14,7 @@ actually holds (``get_peft_model_state_dict``), not what was sent, so a digest e
 the learner's proves the load.
 
 Determinism: each task's G samples draw from a generator seeded by (rollout seed, task
-index) (:mod:`rollout_workers.sampling`), so a task gives the same completions whichever
+index) (:mod:`lmpolicy.sampling`), so a task gives the same completions whichever
 worker runs it and whatever tasks share its batch: a dead worker's tasks re-run
 identically on its replacement, and a resumed run redraws the same groups. With
 ``batch_size`` at most G (the default) every batch is one task and carries no padding,
@@ -25,14 +25,14 @@ float rounding. Cross-task batching does not pay on a CPU: measured with SmolLM2
 35.2 s one task per batch, 37.4 s all 16 rows in one batch, identical samples. The G rows
 of one task already share one prefill, which is where the batch gain is.
 
-Engines (``engine`` group, :mod:`rollout_workers.engines`): with ``engine=vllm`` the worker
+Engines (``engine`` group, :mod:`lmpolicy.engines`): with ``engine=vllm`` the worker
 starts a vLLM engine in its own process on the same base and, at every sync, serves the
 adapter it now holds (merged weights pushed in, or a LoRA request); all tasks of a rollout
 call go to the engine in one call, each seeded by (rollout seed, task index). The HF model
 stays beside it: it receives the tensors, is what the merge is computed from, and is what
 :meth:`RolloutWorker.digest` hashes.
 
-Rewards and verdicts come from ONE :meth:`trainer.scoring.Scorer.score_text_groups` call
+Rewards and verdicts come from ONE :meth:`lmpolicy.answer_scoring.Scorer.score_text_groups` call
 for all tasks of a rollout call (one kernel call, one lattice per scene). A user's
 ``reward_fn`` (``"module:function"``, ``(text, scene) -> float``) replaces the reward the
 learner trains on; the scorer still parses and verifies, so the verdict statistics
@@ -58,7 +58,7 @@ from geomjax.config import check_fields
 from geomjax.errors import UserError
 from geomjax.scene import Scene, parse_scene
 from geomjax.scoring import ScoringConfig
-from rollout_workers.sampling import sample_batch, task_generator, task_seed
+from lmpolicy.sampling import sample_batch, task_generator, task_seed
 from rollout_workers.types import AdapterWeights, RolloutGroup, RolloutTask, tensors_digest
 
 FAULT_EXIT_CODE = 17  # the test hook's exit status (tells a planned death from a crash)
@@ -87,14 +87,14 @@ def _plain(value: Any) -> Any:
 class WorkerSpec:
     """Everything a rollout worker needs, picklable (a Ray actor is built from it alone).
 
-    * ``model``: the ``model`` group as for :func:`trainer.models.load_model`; its
+    * ``model``: the ``model`` group as for :func:`lmpolicy.loading.load_model`; its
       ``adapter`` is the SFT adapter folder, or None for a fresh adapter built from
       ``lora`` (the ``sft`` group's ``lora_r``, ``lora_alpha``, ``lora_dropout``,
       ``target_modules``, ``seed``: the learner's settings, so the shapes match and a
       version-0 digest equals the learner's).
     * sampling: ``temperature`` (> 0), ``top_p``, ``top_k`` (0: off); ``max_new_tokens``
       an integer or ``auto`` (header + expected_rows x ``tokens_per_row`` +
-      ``margin_tokens``, as :func:`trainer.models.max_new_tokens_for`); ``prefill`` text
+      ``margin_tokens``, as :func:`lmpolicy.chat.max_new_tokens_for`); ``prefill`` text
       put after the assistant header (part of ``prompt_ids`` and of the scored text).
     * ``batch_size``: sequences per decode batch; 0 means one task (its G samples) per
       batch. Several tasks share a batch only when ``batch_size >= 2 G``.
@@ -109,8 +109,8 @@ class WorkerSpec:
       actor only) that is about to sample that task deletes the file, then exits its
       process or stops answering. Deleting first makes it fire once: the replacement
       carries on. A test arms it by writing the file before a rollout call.
-    * ``engine``: the ``engine`` group (:class:`rollout_workers.engines.EngineConfig`):
-      ``hf`` samples with :func:`rollout_workers.sampling.sample_batch`, ``vllm`` with a
+    * ``engine``: the ``engine`` group (:class:`lmpolicy.engines.EngineConfig`):
+      ``hf`` samples with :func:`lmpolicy.sampling.sample_batch`, ``vllm`` with a
       vLLM engine in the worker's process that serves every synced version.
     """
 
@@ -222,8 +222,10 @@ class RolloutWorker:
         """``shared``: a loaded policy to sample with instead of loading one (the in-process
         worker gets the learner's own model: one base in memory, and every update is in the
         sampler the moment it is made; :meth:`sync` then only checks the digest)."""
-        from trainer.models import GenerationConfig, load_model, stop_token_ids
-        from trainer.scoring import Scorer
+        from lmpolicy.answer_scoring import Scorer
+        from lmpolicy.chat import stop_token_ids
+        from lmpolicy.loading import load_model
+        from lmpolicy.model_config import GenerationConfig
 
         # Ray sets torch to 1 thread inside actors; an in-process worker would inherit the
         # learner's setting. Either way the spec decides.
@@ -236,15 +238,15 @@ class RolloutWorker:
         self._allow_fault = allow_fault
         self._shared = shared is not None
         loaded = shared if self._shared else load_model(spec.model)
-        from trainer.precision import announce, report
+        from lmpolicy.precision import announce, report
 
         if not self._shared:  # the learner announced the shared model's precision
             announce(f"rollout worker {spec.worker_id}", report(loaded.device, model_dtype=loaded.dtype))
         if loaded.adapter is None and not self._shared:
-            from trainer.sft import SFTConfig, add_lora
+            from lmpolicy.lora import LoRAConfig, add_lora
 
             try:
-                lora = SFTConfig.from_cfg(spec.lora)
+                lora = LoRAConfig.from_cfg(spec.lora, "rollout.lora")
             except UserError as err:
                 raise RolloutConfigError(f"rollout.lora: {err}") from None
             loaded.model = add_lora(loaded.model, lora)
@@ -261,7 +263,7 @@ class RolloutWorker:
         self.reward_fn = resolve_reward_fn(spec.reward_fn) if spec.reward_fn else None
         self.version = 0
         self._names = sorted(lora_state(loaded.model))
-        from rollout_workers.engines import EngineConfig, VLLMEngine, resolve_engine
+        from lmpolicy.engines import EngineConfig, VLLMEngine, resolve_engine
 
         engine_cfg = EngineConfig.from_cfg(spec.engine)
         self.engine_name = resolve_engine(engine_cfg, loaded.device)
@@ -324,13 +326,13 @@ class RolloutWorker:
 
     def max_new_tokens(self, expected_rows: int) -> int:
         """The token budget of an answer of ``expected_rows`` rows (``rollout.max_new_tokens``)."""
-        from trainer.models import max_new_tokens_for
+        from lmpolicy.chat import max_new_tokens_for
 
         return max_new_tokens_for(self.tokenizer, int(expected_rows), self.gen_cfg)
 
     def prompt_ids(self, task: RolloutTask) -> list[int]:
         """The prompt exactly as sampling sees it: chat template, assistant header, prefill."""
-        from trainer.models import prompt_ids
+        from lmpolicy.chat import prompt_ids
 
         return prompt_ids(self.tokenizer, task.messages, self.spec.prefill)
 

@@ -36,7 +36,7 @@ without dropout, and the ratio must compare the same function.
 
 Determinism: a step's prompts and its rollout seed are functions of (seed, step); the
 workers draw each task's completions from a stream of (rollout seed, task index)
-(:mod:`rollout_workers.sampling`); checkpoints (:mod:`trainer.checkpoint`) hold the LoRA
+(:mod:`lmpolicy.sampling`); checkpoints (:mod:`trainer.checkpoint`) hold the LoRA
 weights, optimizer, scheduler, RNG states, step and adapter version. So ``resume=true``
 after a kill ends with the adapter of an uninterrupted run.
 """
@@ -56,12 +56,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from geomjax.config import check_fields, config_from_mapping
-from geomjax.errors import UserError
 from rollout_workers.types import AdapterWeights, RolloutGroup, RolloutTask
 from trainer import checkpoint as ckpt
 from trainer.grpo_algos import group_advantages, k3_kl, policy_loss
-from trainer.sft import DEFAULT_TARGETS, yaml_no_precision  # one LoRA target list for SFT and GRPO
+from trainer.grpo_config import GRPOConfig, GRPOError, RolloutConfig
 
 VIOLATIONS = ("out_of_workspace", "collision", "swept_collision", "step_size", "unparsed")
 LOG_COLUMNS = ("version", "reward", "reward_std", "frac_reward_zero_std", "kl", "loss", "entropy",
@@ -70,147 +68,6 @@ LOG_COLUMNS = ("version", "reward", "reward_std", "frac_reward_zero_std", "kl", 
                "completions/mean_length", "completions/clipped_ratio", "parse_rate",
                "success_rate", *[f"violation/{v}" for v in VIOLATIONS], "groups_kept",
                "time/rollout", "time/generate", "time/score", "time/learn", "time/sync", "time/step")
-
-
-class GRPOError(UserError):
-    """A GRPO setting, input or rollout is unusable; the message names it."""
-
-
-@dataclass(frozen=True)
-class GRPOConfig:
-    """The ``grpo`` group (conf/grpo/default.yaml documents every field and its source)."""
-
-    alpha: float | None = None
-    beta_kl: float = 0.04
-    group_size: int = 8
-    prompts_per_step: int = 8
-    steps: int = 200
-    lr: float = 1.0e-5
-    weight_decay: float = 0.0
-    betas: tuple[float, ...] = (0.9, 0.999)
-    schedule: str = "constant"
-    warmup_steps: int = 0
-    warmup_ratio: float = 0.0
-    temperature: float = 1.0
-    top_p: float = 1.0
-    top_k: int = 0
-    max_new_tokens: int | str = "auto"
-    epsilon: float = 0.2
-    epsilon_high: float | None = None
-    scale_rewards: str = "group"
-    adv_eps: float = 1.0e-4
-    loss_type: str = "sequence_sum"
-    num_iterations: int = 1
-    zero_std_groups: str = "keep"
-    mask_truncated_completions: bool = False
-    max_version_lag: int = 0
-    reference: str = "sft"
-    init: str = "sft"
-    lora_r: int = 16
-    lora_alpha: float = 32
-    target_modules: tuple[str, ...] = DEFAULT_TARGETS
-    micro_batch: int = 4
-    max_grad_norm: float = 1.0
-    gradient_checkpointing: bool = False
-    mixed_precision: str = "auto"
-    seed: int = 0
-    threads: int = 2
-    checkpoint_every: int = 50
-    checkpoint_keep: int = 2
-    log_every: int = 1
-    log_completions: int = 1
-    summary_steps: int = 10
-    progress: bool | str = "auto"
-
-    def __post_init__(self) -> None:
-        from trainer.grpo_algos import ADVANTAGE_SCALINGS, LOSS_AGGREGATIONS
-
-        checks = [
-            (self.alpha is None or self.alpha > 0, "alpha", "null or > 0"),
-            (self.beta_kl >= 0, "beta_kl", "must be >= 0"),
-            (self.group_size >= 2, "group_size", "must be >= 2 (advantages are relative to the group)"),
-            (self.prompts_per_step >= 1, "prompts_per_step", "must be >= 1"),
-            (self.steps >= 1, "steps", "must be >= 1"),
-            (self.lr > 0, "lr", "must be > 0"),
-            (len(self.betas) == 2, "betas", "must be two numbers"),
-            (self.schedule in ("constant", "cosine", "linear"), "schedule", "constant, cosine or linear"),
-            (self.warmup_steps >= 0 and 0 <= self.warmup_ratio < 1, "warmup_ratio",
-             "warmup_steps >= 0 and warmup_ratio in [0, 1)"),
-            (self.temperature > 0, "temperature", "must be > 0 (GRPO samples)"),
-            (0 < self.top_p <= 1, "top_p", "must be in (0, 1]"),
-            (self.top_k >= 0, "top_k", "must be >= 0"),
-            (self.max_new_tokens == "auto" or (isinstance(self.max_new_tokens, int)
-                                              and self.max_new_tokens >= 1),
-             "max_new_tokens", "auto or an integer >= 1"),
-            (0 < self.epsilon < 1, "epsilon", "must be in (0, 1)"),
-            (self.epsilon_high is None or self.epsilon_high > 0, "epsilon_high", "null or > 0"),
-            (self.scale_rewards in ADVANTAGE_SCALINGS, "scale_rewards", ", ".join(ADVANTAGE_SCALINGS)),
-            (self.adv_eps > 0, "adv_eps", "must be > 0"),
-            (self.loss_type in LOSS_AGGREGATIONS, "loss_type", ", ".join(LOSS_AGGREGATIONS)),
-            (self.num_iterations >= 1, "num_iterations", "must be >= 1"),
-            (self.zero_std_groups in ("keep", "drop"), "zero_std_groups", "keep or drop"),
-            (self.max_version_lag >= 0, "max_version_lag", "must be >= 0"),
-            (self.reference in ("sft", "base"), "reference", "sft or base"),
-            (self.init in ("sft", "fresh"), "init", "sft or fresh"),
-            (not (self.init == "fresh" and self.reference == "sft"), "reference",
-             "sft needs an SFT adapter; with grpo.init=fresh use grpo.reference=base"),
-            (self.lora_r >= 1, "lora_r", "must be >= 1"),
-            (len(self.target_modules) > 0, "target_modules", "must name at least one module"),
-            (self.micro_batch >= 1, "micro_batch", "must be >= 1"),
-            (self.max_grad_norm >= 0, "max_grad_norm", "must be >= 0"),
-            (self.mixed_precision in ("auto", "no", "bf16", "fp16"), "mixed_precision",
-             "auto, no, bf16 or fp16"),
-            (self.threads >= 0, "threads", "must be >= 0"),
-            (self.checkpoint_every >= 0, "checkpoint_every", "must be >= 0"),
-            (self.checkpoint_keep >= 1, "checkpoint_keep", "must be >= 1"),
-            (self.log_every >= 1, "log_every", "must be >= 1"),
-            (self.log_completions >= 0, "log_completions", "must be >= 0"),
-            (self.summary_steps >= 1, "summary_steps", "must be >= 1"),
-            (self.progress in (True, False, "auto"), "progress", "true, false or auto"),
-        ]
-        check_fields(self, "grpo", checks, GRPOError)
-
-    @classmethod
-    def from_cfg(cls, cfg: Mapping[str, Any] | None) -> GRPOConfig:
-        return config_from_mapping(cls, yaml_no_precision(cfg), "grpo", GRPOError)
-
-    @property
-    def optimizer_steps(self) -> int:
-        return self.steps * self.num_iterations
-
-
-@dataclass(frozen=True)
-class RolloutConfig:
-    """The ``rollout`` group (conf/rollout/default.yaml documents every field)."""
-
-    num_workers: int = 2
-    cpus_per_worker: float | None = None
-    threads: int = 1
-    batch_size: int = 0
-    max_restarts: int = 3
-    prefill: str | None = None
-    reward_fn: str | None = None
-
-    def __post_init__(self) -> None:
-        checks = [
-            (self.num_workers >= 0, "num_workers", "must be >= 0 (0: in-process)"),
-            (self.cpus_per_worker is None or self.cpus_per_worker > 0, "cpus_per_worker",
-             "null or > 0 (fractions allowed)"),
-            (self.threads >= 1, "threads", "must be >= 1"),
-            (self.batch_size >= 0, "batch_size", "must be >= 0 (0: one task per batch)"),
-            (self.max_restarts >= 0, "max_restarts", "must be >= 0"),
-            (self.reward_fn is None or ":" in self.reward_fn, "reward_fn",
-             "null or module:function"),
-        ]
-        check_fields(self, "rollout", checks, GRPOError)
-
-    @classmethod
-    def from_cfg(cls, cfg: Mapping[str, Any] | None) -> RolloutConfig:
-        return config_from_mapping(cls, cfg, "rollout", GRPOError)
-
-
-# ------------------------------------------------------------------------------------
-# pieces
 
 
 def step_scene_indices(n_scenes: int, per_step: int, seed: int, step: int) -> list[int]:
@@ -387,7 +244,7 @@ def check_adapter_folder(path: str | Path, key: str = "adapter") -> Path:
 
 def load_training_scenes(path: str | Path) -> list[Any]:
     """Training scenes: scene lines or demos records ``{"scene": ...}`` (ids unique)."""
-    from trainer.evaluate import load_eval_scenes
+    from geomjax.scene import load_eval_scenes
 
     path = Path(str(path)).expanduser()
     if not path.is_file():
@@ -433,9 +290,9 @@ class Inputs:
 def check_inputs(cfg: Mapping[str, Any]) -> Inputs:
     """Every group typed and every input file read (sweeps call it before any job starts);
     a GRPOError / UserError names the setting or file."""
+    from lmpolicy.model_config import ModelConfig
+    from lmpolicy.prompts import PromptBuilder
     from rollout_workers.ray_session import RayConfig
-    from trainer.models import ModelConfig
-    from trainer.prompts import PromptBuilder
 
     cfg = _plain(cfg)
     gc = GRPOConfig.from_cfg(cfg.get("grpo"))
@@ -487,10 +344,11 @@ class GRPOLearner:
         from accelerate import Accelerator
         from accelerate.state import AcceleratorState
 
-        from trainer.models import load_model, resolve_device, resolve_dtype
-        from trainer.precision import PrecisionError
-        from trainer.precision import mixed_precision as precision_mixed
-        from trainer.prompts import PromptBuilder
+        from lmpolicy.loading import load_model
+        from lmpolicy.model_config import resolve_device, resolve_dtype
+        from lmpolicy.precision import PrecisionError
+        from lmpolicy.precision import mixed_precision as precision_mixed
+        from lmpolicy.prompts import PromptBuilder
         from trainer.sft import LRSchedule
 
         self.cfg = cfg = _plain(cfg)
@@ -527,7 +385,7 @@ class GRPOLearner:
         self.tokenizer = loaded.tokenizer
         self.model_cfg = replace(model_cfg, device=str(self.device))
         self._loaded = loaded
-        from trainer.precision import announce, report
+        from lmpolicy.precision import announce, report
 
         # Rollout workers resolve model.dtype=auto on their own node (and print it there);
         # on this machine it resolves as below.
@@ -572,7 +430,8 @@ class GRPOLearner:
 
         gc = self.gc
         if gc.init == "fresh":
-            from trainer.sft import SFTConfig, add_lora
+            from lmpolicy.lora import add_lora
+            from trainer.sft_config import SFTConfig
 
             peft = add_lora(base, SFTConfig(lora_r=gc.lora_r, lora_alpha=gc.lora_alpha, lora_dropout=0.0,
                                             target_modules=tuple(gc.target_modules), seed=gc.seed))
@@ -694,7 +553,7 @@ class GRPOLearner:
         return out
 
     def max_completion_length(self, tasks: Sequence[RolloutTask]) -> int:
-        from trainer.models import max_new_tokens_for
+        from lmpolicy.chat import max_new_tokens_for
 
         gen = {"max_new_tokens": self.gc.max_new_tokens}
         return max(max_new_tokens_for(self.tokenizer, t.expected_rows, gen) for t in tasks)
@@ -986,6 +845,6 @@ def train(cfg: Mapping[str, Any], *, source: Any = None, loaded: Any = None,
         learner.close()
 
 
-__all__ = ["GRPOConfig", "GRPOError", "GRPOLearner", "GRPOResult", "RolloutConfig", "Row",
+__all__ = ["GRPOLearner", "GRPOResult", "Row",
            "batch_rows", "check_versions", "collate_rows", "completion_logprobs", "group_metrics",
            "lora_weights", "rollout_seed", "run_summary", "step_scene_indices", "train"]

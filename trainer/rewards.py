@@ -1,6 +1,6 @@
 """The narrowpass reward as public API for other RL trainers: TRL and verl.
 
-Both wrap the one shared scorer (:mod:`trainer.scoring`): strict parse, densify, verify,
+Both wrap the one shared scorer (:mod:`lmpolicy.answer_scoring`): strict parse, densify, verify,
 R = 1 / (1 + alpha C), 0 for an unparsed answer. The scene rides along as a data-set
 column (TRL) or as the ``ground_truth`` (verl), as its JSON.
 
@@ -28,7 +28,7 @@ from typing import Any
 
 from geomjax.scene import Scene, parse_scene
 from geomjax.scoring import ScoringConfig
-from trainer.scoring import Scorer
+from lmpolicy.answer_scoring import Scorer
 
 
 def _scene(value: Any) -> Scene:

@@ -8,8 +8,8 @@ slice of every global batch).
 
 Failure-driven mode (``sft.failure_notes=true``): after each epoch (or every
 ``sft.notes_every``-th) the current model
-answers the training prompts (greedy, batched, :func:`trainer.models.generate_detailed`),
-the shared scorer (:mod:`trainer.scoring`) parses, densifies and verifies the answers,
+answers the training prompts (greedy, batched, :func:`lmpolicy.generation.generate_detailed`),
+the shared scorer (:mod:`lmpolicy.answer_scoring`) parses, densifies and verifies the answers,
 and each example's note for the next epoch becomes :meth:`ScoredAnswer.note`: the first
 failing waypoint and violation, the parse reason, or "feasible". Notes, answers and the
 per-epoch statistics (parse %, success %, violation mix) are written to ``out/notes/``.
@@ -35,10 +35,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from geomjax.config import check_fields, config_from_mapping
-from geomjax.errors import UserError
-from rollout_workers.engines import EngineConfig, VLLMEngine, resolve_engine
+from lmpolicy.engines import EngineConfig, VLLMEngine, resolve_engine
+from lmpolicy.lora import add_lora
 from trainer import checkpoint as ckpt
+from trainer.sft_config import SFTConfig, SFTError, resolve_mixed_precision
 from trainer.sft_data import (
     Example,
     build_examples,
@@ -48,131 +48,10 @@ from trainer.sft_data import (
     structure_weights,
 )
 
-DEFAULT_TARGETS = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
 LOG_COLUMNS = ("epoch", "loss", "lr", "grad_norm", "tokens", "completion_tokens",
                "tokens_per_s", "seconds")
 NOTE_KINDS = ("feasible", "unparsed", "out_of_workspace", "collision", "swept_collision",
               "step_size", "no_plan")
-
-
-class SFTError(UserError):
-    """An SFT setting is unusable; the message names the setting."""
-
-
-@dataclass(frozen=True)
-class SFTConfig:
-    """The ``sft`` group (conf/sft/default.yaml documents every field)."""
-
-    lora_r: int = 16
-    lora_alpha: float = 32
-    lora_dropout: float = 0.05
-    target_modules: tuple[str, ...] = DEFAULT_TARGETS
-    lora_layers: int | None = None
-    frozen_cache: bool = True
-    init_adapter: str | None = None
-    branch_from: str | None = None
-    branch_epoch: int | None = None
-    lr: float = 2.0e-4
-    weight_decay: float = 0.0
-    betas: tuple[float, ...] = (0.9, 0.999)
-    schedule: str = "cosine"
-    warmup_steps: int = 0
-    warmup_ratio: float = 0.03
-    batch_size: int = 1
-    grad_accum: int = 4
-    epochs: int = 3
-    max_steps: int | None = None
-    max_length: int = 2048
-    on_truncate: str = "error"
-    limit: int | None = None
-    max_grad_norm: float = 1.0
-    gradient_checkpointing: bool = False
-    mixed_precision: str = "auto"
-    base_dtype: str | None = "auto"
-    seed: int = 0
-    threads: int = 2
-    structure_weight: float = 1.0
-    failure_notes: bool = False
-    notes_max_prompts: int | None = None
-    notes_batch_size: int = 8
-    notes_autocast: bool | str = "auto"
-    notes_final: bool = False
-    notes_every: int = 1
-    notes_dropout: float = 0.0
-    save_frozen_cache: bool = False
-    checkpoint_every: int = 0
-    checkpoint_keep: int = 2
-    log_every: int = 1
-    progress: bool | str = "auto"
-
-    def __post_init__(self) -> None:
-        checks = [
-            (self.lora_r >= 1, "lora_r", "must be >= 1"),
-            (0 <= self.lora_dropout < 1, "lora_dropout", "must be in [0, 1)"),
-            (len(self.target_modules) > 0, "target_modules", "must name at least one module"),
-            (self.lora_layers is None or self.lora_layers >= 1, "lora_layers",
-             "null (every layer) or >= 1 (the last N decoder layers)"),
-            (self.lr > 0, "lr", "must be > 0"),
-            (len(self.betas) == 2, "betas", "must be two numbers"),
-            (self.schedule in ("cosine", "linear", "constant"), "schedule", "cosine, linear or constant"),
-            (self.warmup_steps >= 0 and 0 <= self.warmup_ratio < 1, "warmup_ratio",
-             "warmup_steps >= 0 and warmup_ratio in [0, 1)"),
-            (self.batch_size >= 1, "batch_size", "must be >= 1"),
-            (self.grad_accum >= 1, "grad_accum", "must be >= 1"),
-            (self.epochs >= 1, "epochs", "must be >= 1"),
-            (self.max_steps is None or self.max_steps >= 1, "max_steps", "null or >= 1"),
-            (self.max_length >= 8, "max_length", "must be >= 8"),
-            (self.on_truncate in ("error", "drop"), "on_truncate", "error or drop"),
-            (self.limit is None or self.limit >= 1, "limit", "null or >= 1"),
-            (self.mixed_precision in ("auto", "no", "bf16", "fp16"), "mixed_precision",
-             "auto, no, bf16 or fp16"),
-            (self.base_dtype in (None, "auto", "float32", "bfloat16", "float16"), "base_dtype",
-             "auto (bf16 where it is fast, else float32), null (model.dtype), float32, bfloat16 "
-             "or float16"),
-            (self.threads >= 0, "threads", "must be >= 0"),
-            (self.structure_weight > 0, "structure_weight", "must be > 0 (1: the plain loss)"),
-            (self.notes_max_prompts is None or self.notes_max_prompts >= 1, "notes_max_prompts",
-             "null or >= 1"),
-            (self.notes_batch_size >= 1, "notes_batch_size", "must be >= 1"),
-            (self.notes_every >= 1, "notes_every", "must be >= 1 (1: after every epoch)"),
-            (0 <= self.notes_dropout < 1, "notes_dropout", "must be in [0, 1) (0: every note shown)"),
-            ((self.branch_from is None) == (self.branch_epoch is None), "branch_epoch",
-             "sft.branch_from=RUN and sft.branch_epoch=E go together"),
-            (self.branch_epoch is None or self.branch_epoch >= 1, "branch_epoch", "must be >= 1"),
-            (not (self.branch_from and self.init_adapter), "branch_from",
-             "a branch starts from the run's checkpoint: leave sft.init_adapter null"),
-            (self.notes_autocast in (True, False, "auto"), "notes_autocast", "true, false or auto"),
-            (self.checkpoint_every >= 0 and self.checkpoint_keep >= 1, "checkpoint_every",
-             "checkpoint_every >= 0 and checkpoint_keep >= 1"),
-            (self.log_every >= 1, "log_every", "must be >= 1"),
-            (self.progress in (True, False, "auto"), "progress", "true, false or auto"),
-        ]
-        check_fields(self, "sft", checks, SFTError)
-
-    @classmethod
-    def from_cfg(cls, cfg: Mapping[str, Any] | None) -> SFTConfig:
-        return config_from_mapping(cls, yaml_no_precision(cfg), "sft", SFTError)
-
-
-# ------------------------------------------------------------------------------------
-# pieces
-
-
-def yaml_no_precision(cfg: Any) -> Any:
-    """``mixed_precision: no`` as the string: YAML 1.1 reads a bare ``no`` as false."""
-    if isinstance(cfg, Mapping) and cfg.get("mixed_precision") is False:
-        return {**cfg, "mixed_precision": "no"}
-    return cfg
-
-
-def resolve_mixed_precision(name: str, device: torch.device, setting: str = "sft.mixed_precision") -> str:
-    """``auto`` -> bf16 where bf16 is fast on ``device`` (:mod:`trainer.precision`), else no."""
-    from trainer.precision import PrecisionError, mixed_precision
-
-    try:
-        return mixed_precision(name, device, setting)
-    except PrecisionError as exc:
-        raise SFTError(str(exc)) from None
 
 
 def load_init_adapter(model: Any, sc: SFTConfig) -> None:
@@ -251,38 +130,6 @@ def branch_checkpoint(sc: SFTConfig, total_steps: int) -> Path:
         raise SFTError(f"sft.branch_from={run}: it runs {state.get('total_steps')} steps, this run "
                        f"{total_steps} (the same data file and sft.limit?)")
     return path
-
-
-def lora_target_names(model: Any, targets: Sequence[str]) -> list[str]:
-    """Full names of the Linear modules whose last name part is in ``targets``."""
-    names = [n for n, m in model.named_modules()
-             if isinstance(m, torch.nn.Linear) and n.split(".")[-1] in set(targets)]
-    missing = sorted(set(targets) - {n.split(".")[-1] for n in names})
-    if missing:
-        raise SFTError(f"sft.target_modules: no Linear module named {', '.join(missing)} in this "
-                       "model")
-    return names
-
-
-def add_lora(model: Any, sc: SFTConfig) -> Any:
-    """Wrap ``model`` (frozen) with fresh LoRA adapters, initialised from ``sft.seed``."""
-    from peft import LoraConfig, get_peft_model
-
-    from trainer.frozen_prefix import supports, top_layer_indices
-
-    lora_target_names(model, sc.target_modules)
-    layers = None
-    if sc.lora_layers is not None:
-        if not supports(model):
-            raise SFTError("sft.lora_layers: this model has no Llama-style decoder layers "
-                           "(model.model.layers); leave it null")
-        layers = top_layer_indices(model, sc.lora_layers)
-    config = LoraConfig(r=sc.lora_r, lora_alpha=sc.lora_alpha, lora_dropout=sc.lora_dropout,
-                        target_modules=list(sc.target_modules), bias="none", task_type="CAUSAL_LM",
-                        layers_to_transform=layers, layers_pattern="layers" if layers else None)
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(sc.seed)
-        return get_peft_model(model, config)
 
 
 class LRSchedule:
@@ -381,7 +228,8 @@ def refresh_notes(loaded: Any, prompts: Any, scorer: Any, demos: Sequence[Any],
     engine already serving the current weights answers instead of ``generate``."""
     from contextlib import nullcontext
 
-    from trainer.models import GenerationConfig, generate_detailed
+    from lmpolicy.generation import generate_detailed
+    from lmpolicy.model_config import GenerationConfig
 
     start = time.perf_counter()
     gen = replace(GenerationConfig.from_cfg(gen_cfg), batch_size=batch_size)
@@ -464,10 +312,11 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
     from accelerate import Accelerator
     from tqdm import tqdm
 
-    from trainer.models import LoadedModel, ModelConfig, load_model, resolve_device
-    from trainer.precision import announce
-    from trainer.precision import report as precision_report
-    from trainer.prompts import PromptBuilder
+    from lmpolicy.loading import LoadedModel, load_model
+    from lmpolicy.model_config import ModelConfig, resolve_device
+    from lmpolicy.precision import announce
+    from lmpolicy.precision import report as precision_report
+    from lmpolicy.prompts import PromptBuilder
     from trainer.train_log import TrainLog
 
     cfg = _plain(cfg)
@@ -516,7 +365,7 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
     demos = load_demos(cfg["data"], prompts, sc.limit)
     notes: list[str | None] = [None] * len(demos)
     if sc.failure_notes and scorer is None:
-        from trainer.scoring import scorer_from_cfg
+        from lmpolicy.answer_scoring import scorer_from_cfg
 
         scorer = scorer_from_cfg(cfg)
 
@@ -565,7 +414,7 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
     # Generation under CPU bf16 autocast re-casts the fp32 weights at every decoded token:
     # with the LoRA model on 2 threads it was 1.8x slower than plain fp32 (22 s vs 12 s for
     # 4 answers; conf/sft/default.yaml), so on the CPU the notes come from the weights as
-    # stored (bf16 where bf16 is fast: trainer.precision decides sft.base_dtype=auto).
+    # stored (bf16 where bf16 is fast: lmpolicy.precision decides sft.base_dtype=auto).
     notes_autocast = sc.notes_autocast is True or (sc.notes_autocast == "auto" and device.type != "cpu")
     precision = precision_report(device, base_dtype=loaded.dtype, lora_dtype="float32",
                                  mixed_precision=accelerator.mixed_precision,
@@ -609,7 +458,7 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
 
     prefix = None
     if sc.lora_layers is not None and sc.frozen_cache and world == 1:
-        from trainer.frozen_prefix import FrozenPrefix, num_layers
+        from lmpolicy.frozen_prefix import FrozenPrefix, num_layers
 
         first = num_layers(unwrapped) - min(sc.lora_layers, num_layers(unwrapped))
         if first > 0:
@@ -806,5 +655,5 @@ def _stats_of(records: list[dict], local: dict, world: int) -> dict:
             "mix": {k: kinds.get(k, 0) for k in NOTE_KINDS}}
 
 
-__all__ = ["SFTConfig", "SFTError", "SFTResult", "LRSchedule", "add_lora", "epoch_windows",
-           "lora_target_names", "refresh_notes", "refresh_indices", "train", "Example"]
+__all__ = ["SFTResult", "LRSchedule", "epoch_windows", "refresh_notes", "refresh_indices", "train",
+           "Example"]

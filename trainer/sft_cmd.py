@@ -1,45 +1,12 @@
-"""``narrowpass sft data=train.jsonl out=runs/sft``: LoRA SFT, plain or failure-driven.
+"""Deprecated: ``python -m trainer.sft_cmd ...`` is now ``python -m narrowpass sft ...`` (kept for one release).
 
-``sft=cpu`` is the reduced-scale preset for a small CPU, ``sft=gpu`` the paper's scale on
-one GPU; ``sft.failure_notes=true`` turns on failure-driven SFT; ``resume=true``
-continues a killed run from its newest checkpoint. Several GPUs, data parallel:
-``accelerate launch --num_processes N -m trainer.sft_cmd data=... out=...``.
+Runs the console script as a program, never imported by the library: nothing here is an import.
 """
 
-from __future__ import annotations
-
-import sys
-from collections.abc import Sequence
-
-from geomjax.compose import compose_command
-from geomjax.errors import UsageError, UserError
-
-
-def cmd_sft(overrides: Sequence[str]) -> None:
-    """Train LoRA adapters: data=FILE.jsonl out=DIR [sft=cpu|gpu, sft.*, model.*, ...]."""
-    from trainer.sft import train
-
-    cfg = compose_command("sft_cmd", overrides)
-    try:
-        result = train(cfg)
-    except UserError:
-        raise
-    except ValueError as err:
-        raise UsageError(str(err)) from None
-    if result.finished:
-        print(f"sft: {result.step} steps -> adapter {result.adapter} "
-              f"(narrowpass eval policy=llm model.adapter={result.adapter} ...)")
-    else:
-        print(f"sft: stopped after step {result.step}; resume=true continues from "
-              f"{result.out / 'checkpoints'}")
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point for ``accelerate launch -m trainer.sft_cmd ...`` (and ``python -m``)."""
-    from geomjax.cli import main as cli_main
-
-    return cli_main(["sft", *(sys.argv[1:] if argv is None else argv)])
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    import runpy
+    import sys
+
+    print("trainer.sft_cmd is deprecated: use `python -m narrowpass sft ...`", file=sys.stderr)
+    sys.argv.insert(1, "sft")
+    runpy.run_module("narrowpass", run_name="__main__", alter_sys=True)

@@ -1,8 +1,8 @@
 """SFT examples: demonstrations -> (prompt ids, completion ids, labels), and batching.
 
-A training sequence is ``ChatTemplate(prompt(scene, note), demonstration)`` (DESIGN.md
-"Failure note"). The prompt's ids are tokenized *alone*, from exactly the text generation
-sees (:func:`trainer.models.chat_text`), and the completion (the demonstration CSV from
+A training sequence is ``ChatTemplate(prompt(scene, note), demonstration)`` (docs/design.md#prompt-and-failure-notes).
+The prompt's ids are tokenized *alone*, from exactly the text generation
+sees (:func:`lmpolicy.chat.chat_text`), and the completion (the demonstration CSV from
 its header ``x,y,phi`` to the end-of-turn marker) is tokenized alone and appended, so no
 token is merged across the boundary and the model is trained on the very prefix it will
 be asked with. Labels are -100 on every prompt token and on padding.
@@ -20,7 +20,7 @@ import torch
 
 from geomjax.errors import UserError
 from geomjax.scene import Scene, parse_scene
-from trainer.models import chat_text, end_of_turn
+from lmpolicy.chat import chat_text, end_of_turn
 
 IGNORE = -100
 
@@ -179,7 +179,7 @@ def structure_weights(tokenizer, weight: float) -> torch.Tensor | None:
     """
     if weight == 1.0:
         return None
-    from trainer.models import newline_tables
+    from lmpolicy.generation import newline_tables
 
     counts, _, _ = newline_tables(tokenizer)
     table = torch.ones(len(counts), dtype=torch.float32)

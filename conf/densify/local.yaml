@@ -1,4 +1,4 @@
-# Densifier `densify=local`, the default (DESIGN.md "Densifier"): a local connector.
+# Densifier `densify=local`, the default (docs/densifier.md): a local connector.
 # Each segment of P = [start, w1..wn, goal] is the straight SE(2) interpolation at the step
 # limits (shortest-way heading) when that is free; otherwise a small, bounded repair: A* on
 # the lattice inside the segment's own bounding box (grown by window_margin only) with a

@@ -1,4 +1,4 @@
-# Densifier `densify=search` (DESIGN.md "Densifier"): A* on an SE(2) lattice per segment of
+# Densifier `densify=search` (docs/densifier.md): A* on an SE(2) lattice per segment of
 # P = [start, w1..wn, goal], checked with the verifier's kernels.
 # Lattice
 xy_resolution: 0.1        # lattice cell size in x and y (m); capped at the C4 step limit

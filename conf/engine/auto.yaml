@@ -1,5 +1,5 @@
 # The generation engine of GRPO rollouts, `eval policy=llm` and the SFT note refresh
-# (rollout_workers/engines.py: EngineConfig holds the same defaults).
+# (lmpolicy/engines.py: EngineConfig holds the same defaults).
 # engine=auto (this file): vLLM on a CUDA device when it is installed, else HF. On a CPU
 # the HF sampler stays the default (start-up 13-35 s, a second copy of the base, no CPU
 # kernel for the tiny test model); engine=vllm asks for vLLM anywhere: on a 2-core AVX2 CPU

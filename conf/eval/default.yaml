@@ -1,4 +1,4 @@
-# Evaluation harness settings (trainer/evaluate.py).
+# Evaluation harness settings (narrowpass/eval/harness.py).
 batch_size: 8          # scenes asked of the policy at once (the llm policy generates them as one batch)
 retries: 0             # verifier-feedback retries: a failed answer is asked again with its failure note (text policies)
 save_states: false     # also write the dense states of every scene into scenes.jsonl

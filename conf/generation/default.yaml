@@ -1,4 +1,4 @@
-# How answers are generated (trainer/models.py: generate). Greedy by default (evaluation);
+# How answers are generated (lmpolicy/generation.py: generate). Greedy by default (evaluation);
 # GRPO and pass@k use do_sample=true.
 do_sample: false          # false: greedy; true: sample with temperature / top_p / top_k
 temperature: 1.0          # sampling temperature (> 0), used when do_sample=true

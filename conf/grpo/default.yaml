@@ -37,7 +37,7 @@ target_modules: [q_proj, k_proj, v_proj, o_proj, gate_proj, up_proj, down_proj] 
 micro_batch: 4             # sequences per forward/backward (gradient accumulated over the whole step)
 max_grad_norm: 1.0         # gradient clipping by global norm (0: off)
 gradient_checkpointing: false  # recompute activations in backward (less memory, ~30% slower)
-mixed_precision: auto      # auto (bf16 where bf16 is fast: a GPU with bf16, a CPU with AMX / AVX512_BF16; else no; trainer/precision.py) | no | bf16 | fp16 (GPU only)
+mixed_precision: auto      # auto (bf16 where bf16 is fast: a GPU with bf16, a CPU with AMX / AVX512_BF16; else no; lmpolicy/precision.py) | no | bf16 | fp16 (GPU only)
 seed: 0                    # seed of the scene order (a permutation per epoch), rollout streams, fresh LoRA init
 threads: 2                 # torch CPU threads of the learner (torch.set_num_threads); 0: leave torch's default
 checkpoint_every: 50       # checkpoint every N steps (and at the end); 0: at the end only

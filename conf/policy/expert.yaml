@@ -1,2 +1,2 @@
-# policy=expert (trainer/policies.py)
+# policy=expert (narrowpass/eval/policies.py)
 name: expert               # the policy's registry name

@@ -1,2 +1,2 @@
-# policy=llm (trainer/policies.py)
+# policy=llm (narrowpass/eval/policies.py)
 name: llm               # the policy's registry name

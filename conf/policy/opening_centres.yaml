@@ -1,4 +1,4 @@
-# policy=opening_centres (trainer/policies.py, geomjax/baselines/openings.py): K waypoints
+# policy=opening_centres (narrowpass/eval/policies.py, geomjax/baselines/openings.py): K waypoints
 # across each opening's x-interval at the corridor's y-centre, one fixed heading. Reads the
 # openings, ignores their sequence: a scene set it solves asks only to copy corridor centres.
 name: opening_centres    # the policy's registry name

@@ -1,4 +1,4 @@
-# The prompt (trainer/prompts.py). One template serves SFT, GRPO and evaluation, so a
+# The prompt (lmpolicy/prompts.py). One template serves SFT, GRPO and evaluation, so a
 # policy is always asked the same way it was trained.
 template: default.jinja   # Jinja2 file: relative to conf/prompt/, or an absolute path
 decimals: 3               # decimal places of every number in the prompt (rounded)

@@ -1,6 +1,6 @@
 # Reduced-scale SFT for a 2-core CPU (SmolLM2-135M), fast on a CPU without bf16 too: LoRA on the
 # top 8 of 30 decoder layers with the 22 frozen layers below cached once per sequence
-# (sft.lora_layers, trainer/frozen_prefix.py: exact), and many small optimizer steps.
+# (sft.lora_layers, lmpolicy/frozen_prefix.py: exact), and many small optimizer steps.
 # Use with prompt=compact (about a quarter of the default prompt's tokens).
 # Measured (60 demonstrations, greedy held-out parse on the demo's 20 ID + 10 OOD scenes,
 # prompt=compact, AMD EPYC AVX2-only, fp32; README "Training: LoRA SFT"): what the row count

@@ -26,7 +26,7 @@ limit: null                # use only the first N demonstrations (null: all)
 max_grad_norm: 1.0         # gradient clipping by global norm (0: off)
 gradient_checkpointing: false  # recompute activations in backward (less memory, ~30% slower)
 base_dtype: auto           # storage dtype of the frozen base weights: auto (model.dtype, whose auto is bf16 where bf16 is fast, else float32) | float32 | bfloat16 | float16; LoRA weights stay float32
-mixed_precision: auto      # auto (bf16 where bf16 is fast: a GPU with bf16, a CPU with AMX / AVX512_BF16; else no; trainer/precision.py) | no | bf16 | fp16 (GPU only)
+mixed_precision: auto      # auto (bf16 where bf16 is fast: a GPU with bf16, a CPU with AMX / AVX512_BF16; else no; lmpolicy/precision.py) | no | bf16 | fp16 (GPU only)
 seed: 0                    # seed of LoRA init, data order (a permutation per epoch), dropout
 threads: 2                 # torch CPU threads (torch.set_num_threads); 0: leave torch's default
 structure_weight: 1.0      # loss weight of the token after each line break (another row or the end of turn: the row-count decision); 1: the plain loss

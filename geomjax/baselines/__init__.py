@@ -1,4 +1,4 @@
-"""Classical planner baselines for the evaluation (DESIGN.md "Metrics").
+"""Classical planner baselines for the evaluation (docs/design.md#metrics).
 
 ``prm_subgoal`` (:mod:`geomjax.baselines.prm`): the paper's sub-goal-decomposed PRM.
 ``rrtconnect`` (:mod:`geomjax.baselines.rrt`): OMPL RRT-Connect on SE(2), optional (needs

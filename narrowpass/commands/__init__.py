@@ -1,0 +1,1 @@
+"""One module per ``narrowpass`` command; :mod:`narrowpass.cli` registers them."""

@@ -1,0 +1,2 @@
+"""Data files: demonstration sets, scene files and the JSONL plan streams of
+``verify`` / ``densify``."""

@@ -1,0 +1,149 @@
+"""The paper's Table-1 metrics from per-scene evaluation records, and the Markdown table.
+
+A record is one line of ``DIR/<policy>/scenes.jsonl`` (see :mod:`narrowpass.eval.harness`). The
+arithmetic lives here, apart from the harness, so that it can be checked on hand-made
+verdicts:
+
+* Parse %: answers that parsed (text policies); for planners and waypoint policies, the
+  share of scenes for which they returned a plan at all (a planner out of time returns
+  none); a parse failure scores reward 0 (docs/scoring.md).
+* Success %: verdict feasible.
+* C1..C4 %: the first violation of the verdict is out_of_workspace / collision /
+  swept_collision / step_size, as a share of *all* scenes of the group (so Success +
+  C1..C4 + the unparsed share is 100).
+* OOD Success %: Success % of the scenes whose ``split`` label is ``ood``.
+* Reward: mean and (population) standard deviation over the scenes, 0 for no plan.
+* Wall time per scene: the harness's wall clock per scene (policy + parse + densify +
+  verify), mean.
+
+``split`` is a free label (``id``, ``ood``, ``val``, a user's own): every label present is
+reported as its own group, plus ``all``. With verifier-
+feedback retries the single-shot numbers come from the first attempt and the retry
+numbers (``*_retries``) from the last; the two are never mixed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+
+VIOLATION_COLUMNS = {
+    "out_of_workspace": "c1_pct",
+    "collision": "c2_pct",
+    "swept_collision": "c3_pct",
+    "step_size": "c4_pct",
+}
+
+
+def _pct(k: int, n: int) -> float | None:
+    return None if n == 0 else 100.0 * k / n
+
+
+def _attempt(record: Mapping, which: str) -> Mapping:
+    attempts = record.get("attempts") or [record]
+    return attempts[0] if which == "first" else attempts[-1]
+
+
+def group_metrics(records: Sequence[Mapping], which: str = "first") -> dict:
+    """Table-1 numbers of one group of records (``which``: the first or last attempt)."""
+    n = len(records)
+    parsed = success = 0
+    counts = dict.fromkeys(VIOLATION_COLUMNS.values(), 0)
+    rewards, seconds = [], []
+    for rec in records:
+        att = _attempt(rec, which)
+        verdict = att.get("verdict")
+        if att.get("parse_ok") and verdict is not None:
+            parsed += 1
+        if verdict is not None and verdict.get("feasible"):
+            success += 1
+        if verdict is not None and verdict.get("violation") in VIOLATION_COLUMNS:
+            counts[VIOLATION_COLUMNS[verdict["violation"]]] += 1
+        # The scorer decided the reward (0 for an unparsed answer or no plan); records
+        # written before it carried one fall back to the verdict's.
+        reward = att.get("reward")
+        if reward is None:
+            reward = verdict["reward"] if verdict is not None else 0.0
+        rewards.append(float(reward))
+        if rec.get("seconds") is not None:
+            seconds.append(float(rec["seconds"]))
+    mean = sum(rewards) / n if n else None
+    std = math.sqrt(sum((r - mean) ** 2 for r in rewards) / n) if n else None
+    out = {"n": n, "parse_pct": _pct(parsed, n), "success_pct": _pct(success, n),
+           **{k: _pct(v, n) for k, v in counts.items()},
+           "reward_mean": mean, "reward_std": std,
+           "seconds_per_scene": sum(seconds) / len(seconds) if seconds else None}
+    return out
+
+
+def compute_metrics(records: Iterable[Mapping]) -> dict:
+    """Metrics by split (each ``split`` value, and ``all``), single-shot and with retries."""
+    records = list(records)
+    groups: dict[str, list[Mapping]] = {"all": records}
+    for rec in records:
+        groups.setdefault(str(rec.get("split", "unknown")), []).append(rec)
+    retried = any(len(rec.get("attempts") or []) > 1 for rec in records)
+    out = {"by_split": {}, "retries_used": retried}
+    for name, group in groups.items():
+        entry = group_metrics(group, "first")
+        if retried:
+            last = group_metrics(group, "last")
+            entry.update({f"{k}_retries": v for k, v in last.items() if k not in ("n", "seconds_per_scene")})
+            entry["attempts_mean"] = sum(len(r.get("attempts") or [r]) for r in group) / len(group)
+        out["by_split"][name] = entry
+    ood = out["by_split"].get("ood")
+    out["ood_success_pct"] = None if ood is None else ood["success_pct"]
+    return out
+
+
+def _fmt(value: float | None, digits: int = 1) -> str:
+    return "—" if value is None else f"{value:.{digits}f}"
+
+
+TABLE_HEADER = ("| Policy | Scenes (ID/OOD) | Parse % | Success % | C1 fail % | C2 fail % | C3 fail % | C4 fail % "
+                "| OOD Success % | Avg. reward | s / scene |")
+
+
+def table_row(policy: str, metrics: Mapping, suffix: str = "") -> str:
+    """One Markdown row like the paper's: ID columns from the ``id`` group when present."""
+    groups = metrics["by_split"]
+    main = groups.get("id") or groups["all"]
+    every = groups["all"]
+    ood = groups.get("ood")
+
+    def g(entry, key):
+        return None if entry is None else entry.get(key + suffix)
+
+    reward = (f"{_fmt(g(every, 'reward_mean'), 3)} ± {_fmt(g(every, 'reward_std'), 3)}"
+              if g(every, "reward_mean") is not None else "—")
+    # The scene counts say what each column counts: no ID scene is 0 ID, never "all".
+    n_id = groups["id"]["n"] if "id" in groups else 0
+    n_ood = ood["n"] if ood is not None else 0
+    # With no ID scene, Parse..C4 fall back to every scene: the cell says so itself.
+    mark = "" if "id" in groups else f" (all {every['n']})"
+
+    def cell(key):
+        value = g(main, key)
+        return _fmt(value) + (mark if value is not None else "")
+
+    return (f"| {policy} | {n_id}/{n_ood} | {cell('parse_pct')} | {cell('success_pct')} "
+            f"| {cell('c1_pct')} | {cell('c2_pct')} | {cell('c3_pct')} "
+            f"| {cell('c4_pct')} | {_fmt(g(ood, 'success_pct'))} | {reward} "
+            f"| {_fmt(every.get('seconds_per_scene'), 3)} |")
+
+
+def markdown_table(rows: Mapping[str, Mapping]) -> str:
+    """The whole table: one row per policy, plus a ``+ retries`` row where retries ran."""
+    lines = [TABLE_HEADER, "|" + "---|" * 11]
+    for policy, metrics in rows.items():
+        lines.append(table_row(policy, metrics))
+        if metrics.get("retries_used"):
+            lines.append(table_row(f"{policy} + retries", metrics, "_retries"))
+    groups = {name for m in rows.values() for name in m["by_split"]}
+    lines.append("")
+    lines.append("Columns Parse..C4 are over the ID scenes (with no ID scene, over all scenes, "
+                 "marked `(all N)` in the cell); OOD "
+                 "Success over the OOD scenes; reward (mean ± std) and time over all scenes. "
+                 "For planners Parse % is the share of scenes they returned a plan for. "
+                 f"Splits present: {', '.join(sorted(groups))}.")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,1 @@
+"""The keyboard GUI for recording demonstrations (Tk)."""

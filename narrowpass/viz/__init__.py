@@ -1,0 +1,1 @@
+"""Figures of scenes, plans and the difficulty of scene sets (matplotlib)."""

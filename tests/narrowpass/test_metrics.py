@@ -1,0 +1,96 @@
+"""Table-1 arithmetic on hand-made records (narrowpass/eval/metrics.py)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from narrowpass.eval.metrics import compute_metrics, group_metrics, markdown_table
+
+
+def verdict(violation=None, reward=None):
+    feasible = violation is None
+    return {"feasible": feasible, "violation": violation,
+            "reward": 1.0 if feasible else (0.5 if reward is None else reward)}
+
+
+def rec(split, verdict_=None, parse_ok=True, seconds=1.0, attempts=None):
+    first = {"parse_ok": parse_ok, "verdict": verdict_}
+    return {"scene_id": f"{split}-{id(first)}", "split": split, "verdict": verdict_,
+            "seconds": seconds, "attempts": attempts or [first]}
+
+
+def test_group_metrics_hand_counted():
+    records = [
+        rec("id", verdict()),                          # success, reward 1
+        rec("id", verdict("collision", 0.25)),         # C2
+        rec("id", verdict("swept_collision", 0.5)),    # C3
+        rec("id", None, parse_ok=False),               # unparsed: reward 0
+        rec("id", verdict("step_size", 0.25)),         # C4
+    ]
+    m = group_metrics(records)
+    assert m["n"] == 5
+    assert m["parse_pct"] == pytest.approx(80.0)
+    assert m["success_pct"] == pytest.approx(20.0)
+    assert (m["c1_pct"], m["c2_pct"], m["c3_pct"], m["c4_pct"]) == (0.0, 20.0, 20.0, 20.0)
+    rewards = [1.0, 0.25, 0.5, 0.0, 0.25]
+    mean = sum(rewards) / 5
+    assert m["reward_mean"] == pytest.approx(mean)
+    assert m["reward_std"] == pytest.approx(math.sqrt(sum((r - mean) ** 2 for r in rewards) / 5))
+    # Success + C1..C4 + unparsed covers every scene exactly once.
+    assert m["success_pct"] + m["c1_pct"] + m["c2_pct"] + m["c3_pct"] + m["c4_pct"] + (
+        100 - m["parse_pct"]) == pytest.approx(100.0)
+
+
+def test_metrics_grouped_by_split_and_ood_column():
+    records = [rec("id", verdict()), rec("id", verdict("collision")),
+               rec("ood", verdict("out_of_workspace")), rec("ood", verdict()), rec("ood", verdict())]
+    m = compute_metrics(records)
+    assert m["by_split"]["id"]["success_pct"] == pytest.approx(50.0)
+    assert m["ood_success_pct"] == pytest.approx(200 / 3)
+    assert m["by_split"]["ood"]["c1_pct"] == pytest.approx(100 / 3)
+    assert m["by_split"]["all"]["n"] == 5
+    assert not m["retries_used"]
+    table = markdown_table({"p": m})
+    row = next(line for line in table.splitlines() if line.startswith("| p "))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1] == "2/3"  # scenes per split
+    assert cells[3] == "50.0" and cells[8] == "66.7"  # ID success, OOD success
+
+
+def test_retries_reported_apart_from_single_shot():
+    fail, ok = verdict("collision"), verdict()
+    retried = rec("id", fail, attempts=[{"parse_ok": True, "verdict": fail},
+                                        {"parse_ok": True, "verdict": ok}])
+    m = compute_metrics([retried, rec("id", fail)])
+    entry = m["by_split"]["id"]
+    assert m["retries_used"]
+    assert entry["success_pct"] == 0.0
+    assert entry["success_pct_retries"] == pytest.approx(50.0)
+    assert entry["attempts_mean"] == pytest.approx(1.5)
+    assert "p + retries" in markdown_table({"p": m})
+
+
+def test_empty_group_is_none_not_an_error():
+    m = group_metrics([])
+    assert m["n"] == 0 and m["success_pct"] is None and m["reward_mean"] is None
+
+
+def test_ood_only_file_counts_zero_id_and_marks_fallback_cells():
+    """20 OOD scenes and no ID scene: Scenes reads 0/20, Parse..C4 say they cover all 20."""
+    records = [rec("ood", verdict("collision" if i % 4 else None)) for i in range(20)]
+    m = compute_metrics(records)
+    assert m["by_split"]["all"]["n"] == 20 and m["by_split"]["ood"]["n"] == 20
+    row = next(line for line in markdown_table({"p": m}).splitlines() if line.startswith("| p "))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1] == "0/20"
+    assert cells[2] == "100.0 (all 20)" and cells[3] == "25.0 (all 20)"
+    assert cells[5] == "75.0 (all 20)"  # C2 over all scenes
+    assert cells[8] == "25.0"  # the OOD column is over the OOD scenes: no mark
+
+
+def test_id_cells_carry_no_fallback_mark():
+    m = compute_metrics([rec("id", verdict()), rec("ood", verdict())])
+    row = next(line for line in markdown_table({"p": m}).splitlines() if line.startswith("| p "))
+    assert "(all" not in row
