@@ -5,7 +5,8 @@ A checkpoint is a folder ``<root>/step-NNNNNNNN`` with the trainable weights
 numpy, torch CPU and CUDA generator states) and ``state.json`` (step, epoch, position in
 the epoch, and whatever else the trainer keeps: notes, statistics). It is written into a
 temporary sibling and renamed into place, so a kill leaves either no checkpoint or a
-complete one; :func:`latest` returns the newest complete one.
+complete one; :func:`latest` returns the newest complete one. The trainers reach it
+through :class:`trainer.engine.TrainingEngine`, which supplies their optimizer and schedule.
 """
 
 from __future__ import annotations

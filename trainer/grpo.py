@@ -38,14 +38,14 @@ Determinism: a step's prompts and its rollout seed are functions of (seed, step)
 workers draw each task's completions from a stream of (rollout seed, task index)
 (:mod:`lmpolicy.sampling`); checkpoints (:mod:`trainer.checkpoint`) hold the LoRA
 weights, optimizer, scheduler, RNG states, step and adapter version. So ``resume=true``
-after a kill ends with the adapter of an uninterrupted run.
+after a kill ends with the adapter of an uninterrupted run. The Accelerator, optimizer,
+clipping, checkpoints and run files are :mod:`trainer.engine`'s, shared with SFT.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from collections import Counter
 from collections.abc import Mapping, Sequence
@@ -57,7 +57,7 @@ import numpy as np
 import torch
 
 from rollout_workers.types import AdapterWeights, RolloutGroup, RolloutTask
-from trainer import checkpoint as ckpt
+from trainer.engine import TrainingEngine, epoch_order, freeze_base, plain
 from trainer.grpo_algos import group_advantages, k3_kl, policy_loss
 from trainer.grpo_config import GRPOConfig, GRPOError, RolloutConfig
 
@@ -73,12 +73,10 @@ LOG_COLUMNS = ("version", "reward", "reward_std", "frac_reward_zero_std", "kl", 
 def step_scene_indices(n_scenes: int, per_step: int, seed: int, step: int) -> list[int]:
     """The scenes of step ``step``: the next ``per_step`` of the epochs' permutations.
 
-    Epoch e's order is :func:`trainer.sft.epoch_order` (a permutation from (seed, e)); the
-    epochs are laid end to end and step s reads positions s * per_step onwards, so every
-    scene is seen once per epoch and a step's scenes depend on (seed, step) alone.
+    Epoch e's order is :func:`trainer.engine.epoch_order` (a permutation from (seed, e), as
+    SFT's epochs); the epochs are laid end to end and step s reads positions s * per_step
+    onwards, so every scene is seen once per epoch and a step's scenes depend on (seed, step) alone.
     """
-    from trainer.sft import epoch_order
-
     out: list[int] = []
     for pos in range(step * per_step, (step + 1) * per_step):
         epoch, k = divmod(pos, n_scenes)
@@ -262,12 +260,6 @@ def scoring_config(cfg: Mapping[str, Any], gc: GRPOConfig) -> Any:
     return scoring
 
 
-def _plain(cfg: Any) -> dict:
-    from omegaconf import DictConfig, OmegaConf
-
-    return OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
-
-
 def _freeze_dropout(model: Any) -> None:
     """Train mode (gradient checkpointing acts) with every dropout an identity."""
     model.train()
@@ -294,7 +286,7 @@ def check_inputs(cfg: Mapping[str, Any]) -> Inputs:
     from lmpolicy.prompts import PromptBuilder
     from rollout_workers.ray_session import RayConfig
 
-    cfg = _plain(cfg)
+    cfg = plain(cfg)
     gc = GRPOConfig.from_cfg(cfg.get("grpo"))
     rc = RolloutConfig.from_cfg(cfg.get("rollout"))
     RayConfig.from_cfg(cfg.get("ray"))
@@ -332,26 +324,24 @@ class GRPOResult:
     history: list[dict] = field(default_factory=list)
 
 
-class GRPOLearner:
-    """Base + trainable ``default`` adapter + frozen ``ref``, an optimizer, a rollout source.
+class GRPOTrainer:
+    """Base + trainable ``default`` adapter + frozen ``ref``, a :class:`TrainingEngine`, a rollout source.
 
-    ``learn(groups)`` is one GRPO update on given groups (tests drive it with their own
-    groups); ``step()`` is a whole step (prompts, rollout, learn, sync); ``run()`` the loop
-    with logging, checkpoints and the final adapter.
+    The same shape as :class:`trainer.sft.SFTTrainer`: the constructor checks the config
+    and builds model and optimizer; ``run()`` is the loop with logging, checkpoints and
+    the final adapter. In between, ``learn(groups)`` is one GRPO update on given groups
+    (tests drive it with their own groups) and ``step()`` a whole step (prompts, rollout,
+    learn, sync).
     """
 
     def __init__(self, cfg: Mapping[str, Any], *, source: Any = None, loaded: Any = None) -> None:
-        from accelerate import Accelerator
-        from accelerate.state import AcceleratorState
-
         from lmpolicy.loading import load_model
         from lmpolicy.model_config import resolve_device, resolve_dtype
         from lmpolicy.precision import PrecisionError
         from lmpolicy.precision import mixed_precision as precision_mixed
         from lmpolicy.prompts import PromptBuilder
-        from trainer.sft import LRSchedule
 
-        self.cfg = cfg = _plain(cfg)
+        self.cfg = cfg = plain(cfg)
         inputs = check_inputs(cfg)
         self.gc = gc = inputs.grpo
         self.rc = inputs.rollout
@@ -369,16 +359,12 @@ class GRPOLearner:
             mixed = precision_mixed(gc.mixed_precision, device, "grpo.mixed_precision")
         except PrecisionError as exc:
             raise GRPOError(str(exc)) from None
-        # The learner may be built several times in one process (tests, sweeps): keep the
-        # process-level state (device, process group), drop the rest.
-        AcceleratorState._reset_state(reset_partial_state=False)
-        self.accelerator = Accelerator(cpu=device.type == "cpu",
-                                       mixed_precision=mixed)
+        self.engine = TrainingEngine(self.out, cpu=device.type == "cpu", mixed_precision=mixed, seed=gc.seed)
+        self.accelerator = self.engine.accelerator
         if self.accelerator.num_processes > 1:
             raise GRPOError("the GRPO learner runs in one process (one GPU or the CPU); "
                             "launch it without accelerate launch")
-        self.device = self.accelerator.device
-        ckpt.seed_everything(gc.seed)
+        self.device = self.engine.device
 
         if loaded is None:
             loaded = load_model(replace(model_cfg, device=str(self.device)))
@@ -394,13 +380,7 @@ class GRPOLearner:
                                 if self.rc.num_workers else loaded.dtype)
         announce("grpo", self.precision)
         base = loaded.model
-        base.requires_grad_(False)
-        if gc.gradient_checkpointing:
-            if hasattr(base, "activation_checkpointing_enable"):  # transformers >= 5.x
-                base.activation_checkpointing_enable(activation_checkpointing_kwargs={"use_reentrant": False})
-            else:
-                base.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
-            base.config.use_cache = False
+        freeze_base(base, gc.gradient_checkpointing)
         self.peft = self._wrap(base)
         self.params = [p for p in self.peft.parameters() if p.requires_grad]
         self._trainable = {id(p) for p in self.params}
@@ -408,12 +388,8 @@ class GRPOLearner:
                                   if p.requires_grad):
             raise RuntimeError("GRPO: only the default adapter's LoRA weights may require grad")
         _freeze_dropout(self.peft)
-        self.optimizer = torch.optim.AdamW(self.params, lr=gc.lr, betas=tuple(gc.betas),
-                                           weight_decay=gc.weight_decay)
-        total = gc.optimizer_steps
-        warmup = round(gc.warmup_ratio * total) if gc.warmup_ratio > 0 else gc.warmup_steps
-        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, LRSchedule(gc.schedule, warmup, total))
-        self.model, self.optimizer = self.accelerator.prepare(self.peft, self.optimizer)
+        self.model = self.engine.prepare(self.peft, self.params, gc, gc.optimizer_steps)
+        self.optimizer, self.scheduler = self.engine.optimizer, self.engine.scheduler
         self.step_index = 0
         self.version = 0
         self.source = source
@@ -503,7 +479,7 @@ class GRPOLearner:
                           top_k=gc.top_k, max_new_tokens=gc.max_new_tokens, prefill=rc.prefill,
                           batch_size=rc.batch_size, scoring=self.scoring, threads=threads,
                           reward_fn=rc.reward_fn, compile_cache=self.compile_cache(),
-                          engine=_plain(self.cfg.get("engine") or {}))
+                          engine=plain(self.cfg.get("engine") or {}))
 
     def compile_cache(self) -> str | None:
         """``runtime.compile_cache`` of the command, for the workers' scorers (None: off)."""
@@ -647,15 +623,8 @@ class GRPOLearner:
                             sums["kl"] += float((k3_kl(d, refs[k]) * mask).sum())
                         sums["entropy"] += float((entropy * mask).sum())
                         sums["gap"] += float(((d - batch["sampler_logprobs"]).abs() * mask).sum())
-            lr = self.optimizer.param_groups[0]["lr"]
-            if gc.max_grad_norm > 0:
-                grad_norm = float(self.accelerator.clip_grad_norm_(self.params, gc.max_grad_norm))
-            else:
-                grad_norm = float(torch.norm(torch.stack([p.grad.detach().norm() for p in self.params
-                                                          if p.grad is not None])))
-            self.optimizer.step()
-            self.scheduler.step()
-            self.optimizer.zero_grad(set_to_none=True)
+            lr = self.engine.lr
+            grad_norm = self.engine.clip_and_step(gc.max_grad_norm)
         # kl: 0 at the reference, not measured (NaN) when beta_kl is 0 (no reference forward)
         kl = 0.0 if self._at_reference else (sums["kl"] / seen_tokens if use_kl else float("nan"))
         self.version += 1
@@ -691,26 +660,21 @@ class GRPOLearner:
 
     # -- checkpoints -----------------------------------------------------------------
 
-    def save_checkpoint(self) -> Path:
-        weights = {n: p.detach().clone() for n, p in self.peft.named_parameters() if p.requires_grad}
-        return ckpt.save(self.out / "checkpoints", self.step_index, weights=weights,
-                         optimizer=self.optimizer, scheduler=self.scheduler,
-                         state={"version": self.version, "at_reference": self._at_reference,
-                                "total_steps": self.gc.steps,
-                                "grpo": asdict(self.gc)}, keep=self.gc.checkpoint_keep)
+    def save_checkpoint(self) -> Path | None:
+        """Checkpoint the step and adapter version training goes on from."""
+        return self.engine.save_checkpoint(
+            self.step_index, self.peft,
+            {"version": self.version, "at_reference": self._at_reference, "total_steps": self.gc.steps,
+             "grpo": asdict(self.gc)}, self.gc.checkpoint_keep)
 
     def resume(self) -> Path | None:
-        last = ckpt.latest(self.out / "checkpoints")
+        """Continue from the newest checkpoint, if any; the checkpoint, or None."""
+        last = self.engine.latest_checkpoint()
         if last is None:
             return None
-        weights, state = ckpt.load(last, optimizer=self.optimizer, scheduler=self.scheduler)
-        params = {n: p for n, p in self.peft.named_parameters() if p.requires_grad}
-        if set(weights) != set(params):
-            raise GRPOError(f"resume: the checkpoint {last} holds other LoRA weights than this run's "
-                            "adapter (another adapter= or model?)")
-        with torch.no_grad():
-            for name, value in weights.items():
-                params[name].copy_(value.to(params[name].device, params[name].dtype))
+        state = self.engine.load_checkpoint(last, self.peft, GRPOError(
+            f"resume: the checkpoint {last} holds other LoRA weights than this run's "
+            "adapter (another adapter= or model?)"))
         self.step_index, self.version = int(state["step"]), int(state["version"])
         self._at_reference = bool(state.get("at_reference", self.version == 0))
         return last
@@ -732,23 +696,17 @@ class GRPOLearner:
     def run(self, *, stop_after: int | None = None) -> GRPOResult:
         """Train to ``grpo.steps`` (``stop_after``: stop, checkpointing, after that many
         steps in this call: the tests' simulated kill)."""
-        from tqdm import tqdm
-
-        from trainer.train_log import TrainLog
-
         gc, out = self.gc, self.out
         out.mkdir(parents=True, exist_ok=True)
         if self.cfg.get("resume"):
             last = self.resume()
             if last is not None:
                 print(f"grpo: resumed from {last} (step {self.step_index}, version {self.version})")
-        (out / "config.json").write_text(json.dumps({**self.cfg, "precision": self.precision},
-                                                    indent=1, default=str) + "\n")
-        log = TrainLog(out, LOG_COLUMNS, resume_step=self.step_index if self.cfg.get("resume") else None)
+        self.engine.write_config(self.cfg, self.precision)
+        log = self.engine.open_log(LOG_COLUMNS, resume_step=self.step_index if self.cfg.get("resume") else None)
         history = _read_history(out / "history.jsonl", self.step_index)
         _truncate_jsonl(out / "completions.jsonl", self.step_index)
-        show = gc.progress if gc.progress != "auto" else sys.stderr.isatty()
-        bar = tqdm(total=gc.steps, initial=self.step_index, desc="grpo", unit="step", disable=not show)
+        bar = self.engine.progress(gc.progress, total=gc.steps, initial=self.step_index, desc="grpo")
         started = time.perf_counter()
         done_here = 0
         finished = True
@@ -784,7 +742,7 @@ class GRPOLearner:
             self.peft.save_pretrained(str(adapter), selected_adapters=["default"], safe_serialization=True)
         summary = run_summary(history, gc, finished=finished, step=self.step_index, version=self.version,
                               seconds=time.perf_counter() - started, adapter=adapter)
-        (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+        self.engine.write_summary(summary)
         return GRPOResult(out=out, adapter=adapter, step=self.step_index, version=self.version,
                           finished=finished, summary=summary, history=history)
 
@@ -838,13 +796,16 @@ def train(cfg: Mapping[str, Any], *, source: Any = None, loaded: Any = None,
     ``source`` overrides the rollout source built from the ``rollout`` / ``ray`` groups
     (tests); ``loaded`` is a preloaded base model (a LoadedModel without adapter).
     """
-    learner = GRPOLearner(cfg, source=source, loaded=loaded)
+    learner = GRPOTrainer(cfg, source=source, loaded=loaded)
     try:
         return learner.run(stop_after=stop_after)
     finally:
         learner.close()
 
 
-__all__ = ["GRPOLearner", "GRPOResult", "Row",
+GRPOLearner = GRPOTrainer  # the name the tests and benchmarks drive ``learn()`` through
+
+
+__all__ = ["GRPOLearner", "GRPOResult", "GRPOTrainer", "Row",
            "batch_rows", "check_versions", "collate_rows", "completion_logprobs", "group_metrics",
            "lora_weights", "rollout_seed", "run_summary", "step_scene_indices", "train"]

@@ -4,7 +4,9 @@ A frozen base model (``model`` group, as in ``eval``) gets LoRA adapters (peft) 
 attention and MLP projections; only they train, with a completion-only loss
 (:mod:`trainer.sft_data`). Training runs under Accelerate: one process on the CPU or one
 GPU, or ``accelerate launch`` for data parallel on several GPUs (each process takes its
-slice of every global batch).
+slice of every global batch). :class:`SFTTrainer` holds the run; the Accelerator, AdamW
+and its schedule, clipping, checkpoints and run files are :mod:`trainer.engine`'s, shared
+with GRPO, so that both trainers resume and log the same way.
 
 Failure-driven mode (``sft.failure_notes=true``): after each epoch (or every
 ``sft.notes_every``-th) the current model
@@ -23,8 +25,6 @@ LoRA weights, optimizer, scheduler, all RNG states, the notes and the position, 
 from __future__ import annotations
 
 import json
-import math
-import sys
 import time
 from collections import Counter
 from collections.abc import Mapping, Sequence
@@ -38,6 +38,7 @@ import torch
 from lmpolicy.engines import EngineConfig, VLLMEngine, resolve_engine
 from lmpolicy.lora import add_lora
 from trainer import checkpoint as ckpt
+from trainer.engine import TrainingEngine, epoch_order, freeze_base, plain
 from trainer.sft_config import SFTConfig, SFTError, resolve_mixed_precision
 from trainer.sft_data import (
     Example,
@@ -132,27 +133,6 @@ def branch_checkpoint(sc: SFTConfig, total_steps: int) -> Path:
     return path
 
 
-class LRSchedule:
-    """Linear warm-up then cosine / linear decay to 0 / constant, as a LambdaLR factor.
-
-    Warm-up step s (0-based) gets (s + 1) / (warmup + 1) so the first step already moves;
-    past the last step the factor stays at its final value.
-    """
-
-    def __init__(self, kind: str, warmup: int, total: int) -> None:
-        self.kind, self.warmup, self.total = kind, int(warmup), max(1, int(total))
-
-    def __call__(self, step: int) -> float:
-        if step < self.warmup:
-            return (step + 1) / (self.warmup + 1)
-        if self.kind == "constant":
-            return 1.0
-        progress = min(1.0, (step - self.warmup) / max(1, self.total - self.warmup))
-        if self.kind == "linear":
-            return max(0.0, 1.0 - progress)
-        return 0.5 * (1.0 + math.cos(math.pi * progress))
-
-
 def epoch_notes(notes: Sequence[str | None], seed: int, epoch: int, dropout: float) -> list[str | None]:
     """The notes epoch ``epoch`` trains with: each dropped with probability ``dropout``, drawn
     from (seed, epoch) alone (so a resumed run draws the same).
@@ -166,11 +146,6 @@ def epoch_notes(notes: Sequence[str | None], seed: int, epoch: int, dropout: flo
         return list(notes)
     draws = np.random.default_rng([int(seed), int(epoch), 0x6E6F7465]).random(len(notes))
     return [None if note is not None and draw < dropout else note for note, draw in zip(notes, draws, strict=True)]
-
-
-def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
-    """The data order of an epoch: a permutation drawn from (seed, epoch) alone."""
-    return np.random.default_rng([int(seed), int(epoch)]).permutation(n)
 
 
 def epoch_windows(n: int, sc: SFTConfig, epoch: int, world: int, rank: int) -> list[list[list[int]]]:
@@ -188,22 +163,6 @@ def epoch_windows(n: int, sc: SFTConfig, epoch: int, world: int, rank: int) -> l
              for i in range(0, len(order), per_global)]
     micro = [m for m in micro if m]
     return [micro[i:i + sc.grad_accum] for i in range(0, len(micro), sc.grad_accum)]
-
-
-def trainable_state(model: Any) -> dict[str, torch.Tensor]:
-    """The trainable (LoRA) parameters by name."""
-    return {n: p.detach().clone() for n, p in model.named_parameters() if p.requires_grad}
-
-
-def load_trainable(model: Any, weights: Mapping[str, torch.Tensor]) -> None:
-    params = dict(model.named_parameters())
-    names = {n for n, p in params.items() if p.requires_grad}
-    if set(weights) != names:
-        raise SFTError("resume: the checkpoint's LoRA parameters do not match this run's "
-                       "(different sft.lora_r / target_modules or model?)")
-    with torch.no_grad():
-        for name, value in weights.items():
-            params[name].copy_(value.to(params[name].device, params[name].dtype))
 
 
 # ------------------------------------------------------------------------------------
@@ -295,10 +254,329 @@ class SFTResult:
     summary: dict
 
 
-def _plain(cfg: Any) -> dict:
-    from omegaconf import DictConfig, OmegaConf
+class SFTTrainer:
+    """One SFT run: the LoRA model, its data and notes, and the engine that trains them.
 
-    return OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    The same shape as :class:`trainer.grpo.GRPOTrainer`: the constructor checks the config
+    and builds model, data and optimizer (errors name the setting before a long run
+    starts); :meth:`run` resumes (``resume=true``) or branches (``sft.branch_from``),
+    trains to ``sft.epochs`` / ``sft.max_steps`` and writes the adapter. ``scorer``
+    overrides the one built from the config; ``loaded`` is a preloaded base model (a
+    LoadedModel without adapter).
+    """
+
+    def __init__(self, cfg: Mapping[str, Any], *, scorer: Any = None, loaded: Any = None) -> None:
+        from lmpolicy.loading import load_model
+        from lmpolicy.model_config import ModelConfig, resolve_device
+        from lmpolicy.prompts import PromptBuilder
+
+        self.cfg = cfg = plain(cfg)
+        self.sc = sc = SFTConfig.from_cfg(cfg.get("sft"))
+        if sc.threads:
+            torch.set_num_threads(sc.threads)
+        if not cfg.get("data"):
+            raise SFTError("data=FILE.jsonl: required (the demos' train.jsonl)")
+        self.out = out = Path(str(cfg.get("out") or "runs/sft"))
+        model_cfg = ModelConfig.from_cfg(cfg.get("model"))
+        if model_cfg.adapter:
+            raise SFTError("model.adapter: SFT trains fresh adapters on the base model; leave it null")
+        if sc.base_dtype not in (None, "auto"):  # the frozen base's storage; LoRA weights stay float32 (peft)
+            model_cfg = replace(model_cfg, dtype=sc.base_dtype)  # auto / null: model.dtype (auto: the hardware's)
+
+        device_name = model_cfg.device
+        self.engine = engine = TrainingEngine(
+            out, cpu=(device_name == "cpu" or (device_name == "auto" and not torch.cuda.is_available())),
+            mixed_precision=resolve_mixed_precision(sc.mixed_precision, resolve_device(device_name)),
+            seed=sc.seed)
+        self.accelerator = accelerator = engine.accelerator
+        self.device = device = engine.device
+        self.world, self.rank = accelerator.num_processes, accelerator.process_index
+
+        if loaded is None:
+            loaded = load_model(replace(model_cfg, device=str(device)))
+        self.loaded = loaded
+        self.tokenizer = tokenizer = loaded.tokenizer
+        base = loaded.model
+        freeze_base(base, sc.gradient_checkpointing)
+        model = add_lora(base, sc)
+        if sc.init_adapter:
+            load_init_adapter(model, sc)
+        model.train()
+        self.prompts = prompts = PromptBuilder(cfg.get("prompt"))
+        self.demos = demos = load_demos(cfg["data"], prompts, sc.limit)
+        self.notes: list[str | None] = [None] * len(demos)
+        if sc.failure_notes and scorer is None:
+            from lmpolicy.answer_scoring import scorer_from_cfg
+
+            scorer = scorer_from_cfg(cfg)
+        self.scorer = scorer
+
+        params = [p for p in model.parameters() if p.requires_grad]
+        self.examples, self.dropped = build_examples(tokenizer, prompts, demos, self.notes, sc.max_length,
+                                                     sc.on_truncate)
+        if not self.examples:
+            raise SFTError(f"every example is longer than sft.max_length={sc.max_length}")
+        steps_per_epoch = len(epoch_windows(len(self.examples), sc, 0, self.world, self.rank))
+        total = steps_per_epoch * sc.epochs
+        if sc.max_steps is not None:
+            total = min(total, sc.max_steps)
+        self.total = total
+        self.model = engine.prepare(model, params, sc, total)
+        self.params = engine.params
+        self.unwrapped = accelerator.unwrap_model(self.model)
+
+        self.step, self.epoch, self.window = 0, 0, 0
+        self.history: list[dict] = []
+        self.dropped_by_epoch: dict[str, list[int]] = {"0": self.dropped}
+        self.branched = False
+        self.log: Any = None
+        self.prefix: Any = None
+        self._engines: list[Any] = []  # the notes' vLLM engine: started at the first refresh
+
+    # -- checkpoints -----------------------------------------------------------------
+
+    def restore(self, path: Path) -> dict:
+        """Weights, optimizer, scheduler and RNG from checkpoint ``path``; its state."""
+        sc = self.sc
+        state = self.engine.load_checkpoint(path, self.unwrapped, SFTError(
+            "resume: the checkpoint's LoRA parameters do not match this run's "
+            "(different sft.lora_r / target_modules or model?)"))
+        self.step, self.epoch, self.window = int(state["step"]), int(state["epoch"]), int(state["window"])
+        self.notes = list(state["notes"])
+        self.examples, self.dropped = build_examples(self.tokenizer, self.prompts, self.demos, self.notes,
+                                                     sc.max_length, sc.on_truncate)
+        return state
+
+    def resume(self) -> Path | None:
+        """Continue from the newest checkpoint (``resume=true``) or, in a fresh run with
+        ``sft.branch_from``, from the other run's checkpoint at ``sft.branch_epoch``; the
+        checkpoint continued from, or None."""
+        sc = self.sc
+        last = self.engine.latest_checkpoint() if self.cfg.get("resume") else None
+        if last is not None:
+            state = self.restore(last)
+            self.history = list(state.get("notes_history", []))
+            self.dropped_by_epoch = dict(state.get("dropped", self.dropped_by_epoch))
+            self.accelerator.print(f"resumed from {last} (step {self.step}, epoch {self.epoch}, "
+                                   f"window {self.window})")
+        self.branched = last is None and bool(sc.branch_from)  # (a resumed branch has its own checkpoints)
+        if self.branched:
+            point = branch_checkpoint(sc, self.total)
+            self.restore(point)
+            self.accelerator.print(f"sft: branched from {point} (step {self.step}, epoch {self.epoch})")
+            return point
+        return last
+
+    def save_checkpoint(self, next_epoch: int, next_window: int) -> Path | None:
+        """Checkpoint the position (epoch, window) training goes on from."""
+        state = {"epoch": next_epoch, "window": next_window, "notes": self.notes,
+                 "notes_history": self.history, "dropped": self.dropped_by_epoch, "total_steps": self.total,
+                 "sft": asdict(self.sc)}
+        return self.engine.save_checkpoint(self.step, self.unwrapped, state, self.sc.checkpoint_keep)
+
+    # -- failure notes ---------------------------------------------------------------
+
+    def note_engine(self) -> Any:
+        """The vLLM engine that answers the refresh prompts with the current weights (None: HF)."""
+        if not self.uses_vllm:
+            return None
+        if self._engines:
+            self._engines[0].serve(self.unwrapped, self.step)
+        else:
+            self._engines.append(VLLMEngine.for_model(self.gen_loaded, self.engine_cfg,
+                                                      threads=torch.get_num_threads()))
+        return self._engines[0]
+
+    def refresh(self, after_epoch: int) -> list:
+        """Re-answer the refresh prompts with the current model; new notes, new examples.
+        ``after_epoch`` -1: before training (a run that starts from sft.init_adapter)."""
+        sc, accelerator, world = self.sc, self.accelerator, self.world
+        # before training (-1) draws its own subset: the stream of epoch 10**6
+        idx = refresh_indices(len(self.demos), sc.notes_max_prompts, sc.seed,
+                              after_epoch if after_epoch >= 0 else 10**6)
+        mine = idx[self.rank::world]
+        done = refresh_notes(self.gen_loaded, self.prompts, self.scorer, self.demos, self.notes, mine,
+                             self.cfg.get("generation"), batch_size=sc.notes_batch_size,
+                             engine=self.note_engine(),
+                             autocast=accelerator.autocast() if self.notes_autocast else None)
+        records = _gather(accelerator, done.records)
+        for r in records:
+            self.notes[r["index"]] = r["note"]
+        stats = _stats_of(records, done.stats, world)
+        stats.update({"epoch": after_epoch, "step": self.step})
+        self.history.append(stats)
+        if self.engine.main:
+            ndir = self.out / "notes"
+            ndir.mkdir(parents=True, exist_ok=True)
+            name = f"epoch-{after_epoch:03d}.jsonl" if after_epoch >= 0 else "initial.jsonl"
+            with (ndir / name).open("w") as handle:
+                for r in sorted(records, key=lambda r: r["index"]):
+                    handle.write(json.dumps(r) + "\n")
+            (ndir / "stats.json").write_text(json.dumps(self.history, indent=1) + "\n")
+            self.log.scalars(self.step, {"parse_pct": stats["parse_pct"], "success_pct": stats["success_pct"],
+                                         "seconds_per_100": stats["seconds_per_100"]}, "notes/")
+            when = "before training" if after_epoch < 0 else f"after epoch {after_epoch}"
+            accelerator.print(f"notes {when}: parse {stats['parse_pct']:.0f}%, "
+                              f"success {stats['success_pct']:.0f}%, mix {stats['mix']} "
+                              f"({stats['seconds']:.0f} s)")
+        new_examples, self.dropped = build_examples(self.tokenizer, self.prompts, self.demos, self.notes,
+                                                    sc.max_length, sc.on_truncate)
+        self.dropped_by_epoch[str(after_epoch + 1)] = self.dropped
+        return new_examples
+
+    # -- one optimizer step ----------------------------------------------------------
+
+    def optimizer_step(self, batches: Sequence[Sequence[Example]]) -> dict[str, float]:
+        """Backward over one window's micro-batches, each weighted by the window's label
+        count (so the gradient is the window's token-mean loss), then one clipped step."""
+        accelerator, world = self.accelerator, self.world
+        n_labels = sum(sum(len(e.completion_ids) for e in b) for b in batches)
+        loss_sum = 0.0
+        for k, batch in enumerate(batches):
+            sync = k == len(batches) - 1
+            ctx = accelerator.no_sync(self.model) if (world > 1 and not sync) else _null()
+            with ctx:
+                with accelerator.autocast():
+                    nll = batch_nll(self.model, batch, self.pad, self.device, self.token_weights, self.prefix)
+                accelerator.backward(nll / max(1, n_labels))
+            loss_sum += float(nll.detach())
+        lr = self.engine.lr
+        grad_norm = self.engine.clip_and_step(self.sc.max_grad_norm)
+        return {"loss_sum": loss_sum, "n_labels": n_labels, "lr": lr, "grad_norm": grad_norm}
+
+    # -- the loop --------------------------------------------------------------------
+
+    def _open_run(self) -> None:
+        """Run files, precision report, the notes' generation model and the frozen-layer cache."""
+        from lmpolicy.loading import LoadedModel
+        from lmpolicy.precision import announce
+        from lmpolicy.precision import report as precision_report
+
+        sc, accelerator, engine, loaded = self.sc, self.accelerator, self.engine, self.loaded
+        device = self.device
+        self.log = engine.open_log(LOG_COLUMNS, resume_step=self.step)
+        # Generation under CPU bf16 autocast re-casts the fp32 weights at every decoded token:
+        # with the LoRA model on 2 threads it was 1.8x slower than plain fp32 (22 s vs 12 s for
+        # 4 answers; conf/sft/default.yaml), so on the CPU the notes come from the weights as
+        # stored (bf16 where bf16 is fast: lmpolicy.precision decides sft.base_dtype=auto).
+        self.notes_autocast = sc.notes_autocast is True or (sc.notes_autocast == "auto" and device.type != "cpu")
+        precision = precision_report(device, base_dtype=loaded.dtype, lora_dtype="float32",
+                                     mixed_precision=accelerator.mixed_precision,
+                                     notes_dtype=(accelerator.mixed_precision if self.notes_autocast
+                                                  and accelerator.mixed_precision != "no" else loaded.dtype))
+        if engine.main:
+            announce("sft", precision)
+        engine.write_config(self.cfg, precision)
+        self.bar = engine.progress(sc.progress, total=self.total, initial=self.step, desc="sft")
+        self.pad = self.tokenizer.pad_token_id
+        self.token_weights = structure_weights(self.tokenizer, sc.structure_weight)
+        self.gen_loaded = LoadedModel(model=self.unwrapped, tokenizer=self.tokenizer, device=device,
+                                      dtype=loaded.dtype, source=loaded.source, path=loaded.path)
+        self.engine_cfg = EngineConfig.from_cfg(self.cfg.get("engine"))
+        self.uses_vllm = resolve_engine(self.engine_cfg, device) == "vllm"  # engine=vllm without vLLM fails here
+
+        if sc.lora_layers is not None and sc.frozen_cache and self.world == 1:
+            from lmpolicy.frozen_prefix import FrozenPrefix, num_layers
+
+            first = num_layers(self.unwrapped) - min(sc.lora_layers, num_layers(self.unwrapped))
+            if first > 0:
+                self.prefix = FrozenPrefix(self.unwrapped, first)
+                if sc.branch_from:  # the trunk's states of the same sequences (sft.save_frozen_cache)
+                    reused = self.prefix.load(Path(str(sc.branch_from)).expanduser() / FROZEN_CACHE_FILE)
+                    if reused and engine.main:
+                        accelerator.print(f"sft: {reused} frozen-layer states reused from {sc.branch_from}")
+
+    def run(self, *, stop_after: int | None = None) -> SFTResult:
+        """Train to ``sft.epochs`` / ``sft.max_steps`` (``stop_after``: stop, checkpointing,
+        after that many optimizer steps in this call: the tests' simulated kill)."""
+        sc, accelerator, world, out = self.sc, self.accelerator, self.world, self.out
+        self.resume()
+        self._open_run()
+        main, bar, prefix = self.engine.main, self.bar, self.prefix
+        if sc.init_adapter and sc.failure_notes and self.step == 0 and self.epoch == 0 and self.window == 0 \
+                and not self.history:
+            self.examples = self.refresh(-1)  # the starting model's own failures are the first notes
+        if self.branched and sc.failure_notes:
+            self.examples = self.refresh(self.epoch - 1)  # the branch point's own failures are the first notes
+        steps_this_call = 0
+        finished = True
+        while self.epoch < sc.epochs and (sc.max_steps is None or self.step < sc.max_steps):
+            epoch = self.epoch
+            if sc.failure_notes and sc.notes_dropout > 0:  # this epoch's notes, some dropped
+                self.examples, _ = build_examples(self.tokenizer, self.prompts, self.demos,
+                                                  epoch_notes(self.notes, sc.seed, epoch, sc.notes_dropout),
+                                                  sc.max_length, sc.on_truncate)
+            examples = self.examples
+            windows = epoch_windows(len(examples), sc, epoch, world, self.rank)
+            if prefix is not None:  # the frozen layers' states of this epoch's sequences, once
+                t_cache, before = time.perf_counter(), prefix.computed
+                with accelerator.autocast():
+                    prefix.prepare([e.input_ids for e in examples])
+                if prefix.computed > before and main:
+                    accelerator.print(f"sft: frozen layers 0-{prefix.first - 1} cached for "
+                                      f"{prefix.computed - before} sequences "
+                                      f"({time.perf_counter() - t_cache:.1f} s)")
+            while self.window < len(windows):
+                if sc.max_steps is not None and self.step >= sc.max_steps:
+                    break
+                t0 = time.perf_counter()
+                batches = [[examples[i] for i in micro] for micro in windows[self.window]]
+                done = self.optimizer_step(batches)
+                n_labels, loss = done["n_labels"], done["loss_sum"] / max(1, done["n_labels"])
+                self.step += 1
+                steps_this_call += 1
+                self.window += 1
+                seconds = time.perf_counter() - t0
+                tokens = sum(len(e) for b in batches for e in b)
+                if main and (self.step % sc.log_every == 0 or self.window == len(windows)):
+                    self.log.log(self.step, {"epoch": epoch, "loss": loss, "lr": done["lr"],
+                                             "grad_norm": done["grad_norm"], "tokens": tokens * world,
+                                             "completion_tokens": n_labels * world,
+                                             "tokens_per_s": tokens * world / seconds, "seconds": seconds})
+                bar.update(1)
+                bar.set_postfix(loss=f"{loss:.3f}", epoch=epoch)
+                end_of_epoch = self.window == len(windows)
+                stopping = stop_after is not None and steps_this_call >= stop_after
+                if not end_of_epoch and (stopping or (sc.checkpoint_every and self.step % sc.checkpoint_every == 0)
+                                         or (sc.max_steps is not None and self.step >= sc.max_steps)):
+                    self.save_checkpoint(epoch, self.window)
+                if stopping and not end_of_epoch:
+                    finished = False
+                    break
+            if not finished:
+                break
+            if self.window < len(windows):  # max_steps reached mid-epoch
+                break
+            # end of epoch: refresh the notes (failure-driven; every notes_every-th epoch), then checkpoint
+            last = epoch == sc.epochs - 1
+            due = (epoch + 1) % sc.notes_every == 0
+            if sc.failure_notes and ((due and not last) or (last and sc.notes_final)) \
+                    and (sc.max_steps is None or self.step < sc.max_steps or sc.notes_final):
+                self.examples = self.refresh(epoch)
+            self.epoch += 1
+            self.window = 0
+            stopping = stop_after is not None and steps_this_call >= stop_after
+            self.save_checkpoint(self.epoch, 0)
+            if stopping and self.epoch < sc.epochs:
+                finished = False
+                break
+        bar.close()
+        adapter = None
+        if finished:
+            adapter = out / "adapter"
+            if main:
+                self.unwrapped.save_pretrained(str(adapter), safe_serialization=True)
+                if prefix is not None and sc.save_frozen_cache:
+                    prefix.save(out / FROZEN_CACHE_FILE)
+        accelerator.wait_for_everyone()
+        summary = {"step": self.step, "epochs": self.epoch, "finished": finished, "examples": len(self.demos),
+                   "dropped": self.dropped_by_epoch, "notes": self.history,
+                   "mixed_precision": accelerator.mixed_precision, "processes": world,
+                   "trainable_params": sum(p.numel() for p in self.params)}
+        if main:
+            self.log.close()
+        self.engine.write_summary(summary)
+        return SFTResult(out=out, adapter=adapter, step=self.step, finished=finished, summary=summary)
 
 
 def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None = None,
@@ -309,298 +587,7 @@ def train(cfg: Mapping[str, Any], *, scorer: Any = None, stop_after: int | None 
     the tests' simulated kill. ``scorer`` overrides the one built from the config;
     ``loaded`` a preloaded base model (a LoadedModel without adapter).
     """
-    from accelerate import Accelerator
-    from tqdm import tqdm
-
-    from lmpolicy.loading import LoadedModel, load_model
-    from lmpolicy.model_config import ModelConfig, resolve_device
-    from lmpolicy.precision import announce
-    from lmpolicy.precision import report as precision_report
-    from lmpolicy.prompts import PromptBuilder
-    from trainer.train_log import TrainLog
-
-    cfg = _plain(cfg)
-    sc = SFTConfig.from_cfg(cfg.get("sft"))
-    if sc.threads:
-        torch.set_num_threads(sc.threads)
-    if not cfg.get("data"):
-        raise SFTError("data=FILE.jsonl: required (the demos' train.jsonl)")
-    out = Path(str(cfg.get("out") or "runs/sft"))
-    model_cfg = ModelConfig.from_cfg(cfg.get("model"))
-    if model_cfg.adapter:
-        raise SFTError("model.adapter: SFT trains fresh adapters on the base model; leave it null")
-    if sc.base_dtype not in (None, "auto"):  # the frozen base's storage; LoRA weights stay float32 (peft)
-        model_cfg = replace(model_cfg, dtype=sc.base_dtype)  # auto / null: model.dtype (auto: the hardware's)
-
-    device_name = model_cfg.device
-    from accelerate.state import AcceleratorState
-
-    # train() may run several times in one process (tests, benchmarks) with another
-    # mixed precision; the process-level state (device, process group) is kept.
-    AcceleratorState._reset_state(reset_partial_state=False)
-    accelerator = Accelerator(
-        cpu=(device_name == "cpu" or (device_name == "auto" and not torch.cuda.is_available())),
-        mixed_precision=resolve_mixed_precision(sc.mixed_precision, resolve_device(device_name)),
-        gradient_accumulation_steps=1)  # accumulation is done here, token-weighted
-    device = accelerator.device
-    world, rank = accelerator.num_processes, accelerator.process_index
-    ckpt.seed_everything(sc.seed)
-
-    if loaded is None:
-        loaded = load_model(replace(model_cfg, device=str(device)))
-    tokenizer = loaded.tokenizer
-    base = loaded.model
-    base.requires_grad_(False)
-    if sc.gradient_checkpointing:
-        if hasattr(base, "activation_checkpointing_enable"):  # transformers >= 5.x
-            base.activation_checkpointing_enable(activation_checkpointing_kwargs={"use_reentrant": False})
-        else:
-            base.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
-        base.config.use_cache = False
-    model = add_lora(base, sc)
-    if sc.init_adapter:
-        load_init_adapter(model, sc)
-    model.train()
-    prompts = PromptBuilder(cfg.get("prompt"))
-    demos = load_demos(cfg["data"], prompts, sc.limit)
-    notes: list[str | None] = [None] * len(demos)
-    if sc.failure_notes and scorer is None:
-        from lmpolicy.answer_scoring import scorer_from_cfg
-
-        scorer = scorer_from_cfg(cfg)
-
-    params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.AdamW(params, lr=sc.lr, betas=tuple(sc.betas), weight_decay=sc.weight_decay)
-    examples, dropped = build_examples(tokenizer, prompts, demos, notes, sc.max_length, sc.on_truncate)
-    if not examples:
-        raise SFTError(f"every example is longer than sft.max_length={sc.max_length}")
-    steps_per_epoch = len(epoch_windows(len(examples), sc, 0, world, rank))
-    total = steps_per_epoch * sc.epochs
-    if sc.max_steps is not None:
-        total = min(total, sc.max_steps)
-    warmup = round(sc.warmup_ratio * total) if sc.warmup_ratio > 0 else sc.warmup_steps
-    schedule = LRSchedule(sc.schedule, warmup, total)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, schedule)
-    model, optimizer = accelerator.prepare(model, optimizer)
-
-    ckpt_root = out / "checkpoints"
-    step, epoch, window = 0, 0, 0
-    history: list[dict] = []
-    dropped_by_epoch: dict[str, list[int]] = {"0": dropped}
-
-    def restore(path: Path) -> dict:
-        """Weights, optimizer, scheduler and RNG from checkpoint ``path``; its state."""
-        nonlocal step, epoch, window, notes, examples, dropped
-        weights, state = ckpt.load(path, optimizer=optimizer, scheduler=scheduler)
-        load_trainable(accelerator.unwrap_model(model), weights)
-        step, epoch, window = int(state["step"]), int(state["epoch"]), int(state["window"])
-        notes = list(state["notes"])
-        examples, dropped = build_examples(tokenizer, prompts, demos, notes, sc.max_length, sc.on_truncate)
-        return state
-
-    last = ckpt.latest(ckpt_root) if cfg.get("resume") else None
-    if last is not None:
-        state = restore(last)
-        history = list(state.get("notes_history", []))
-        dropped_by_epoch = dict(state.get("dropped", dropped_by_epoch))
-        accelerator.print(f"resumed from {last} (step {step}, epoch {epoch}, window {window})")
-    branched = last is None and bool(sc.branch_from)  # (a resumed branch has its own checkpoints)
-    if branched:
-        point = branch_checkpoint(sc, total)
-        restore(point)
-        accelerator.print(f"sft: branched from {point} (step {step}, epoch {epoch})")
-    main = accelerator.is_main_process
-    log = TrainLog(out, LOG_COLUMNS, resume_step=step) if main else None
-    # Generation under CPU bf16 autocast re-casts the fp32 weights at every decoded token:
-    # with the LoRA model on 2 threads it was 1.8x slower than plain fp32 (22 s vs 12 s for
-    # 4 answers; conf/sft/default.yaml), so on the CPU the notes come from the weights as
-    # stored (bf16 where bf16 is fast: lmpolicy.precision decides sft.base_dtype=auto).
-    notes_autocast = sc.notes_autocast is True or (sc.notes_autocast == "auto" and device.type != "cpu")
-    precision = precision_report(device, base_dtype=loaded.dtype, lora_dtype="float32",
-                                 mixed_precision=accelerator.mixed_precision,
-                                 notes_dtype=(accelerator.mixed_precision if notes_autocast
-                                              and accelerator.mixed_precision != "no" else loaded.dtype))
-    if main:
-        announce("sft", precision)
-        (out / "config.json").write_text(json.dumps({**cfg, "precision": precision}, indent=1,
-                                                    default=str) + "\n")
-    show = sc.progress if sc.progress != "auto" else sys.stderr.isatty()
-    bar = tqdm(total=total, initial=step, desc="sft", unit="step", disable=not (show and main))
-    pad = tokenizer.pad_token_id
-    token_weights = structure_weights(tokenizer, sc.structure_weight)
-    unwrapped = accelerator.unwrap_model(model)
-    gen_loaded = LoadedModel(model=unwrapped, tokenizer=tokenizer, device=device,
-                             dtype=loaded.dtype, source=loaded.source, path=loaded.path)
-    engine_cfg = EngineConfig.from_cfg(cfg.get("engine"))
-    uses_vllm = resolve_engine(engine_cfg, device) == "vllm"  # engine=vllm without vLLM fails here
-    engines: list[Any] = []  # started at the first refresh, then served each refresh's weights
-
-    def note_engine() -> Any:
-        if not uses_vllm:
-            return None
-        if engines:
-            engines[0].serve(unwrapped, step)
-        else:
-            engines.append(VLLMEngine.for_model(gen_loaded, engine_cfg, threads=torch.get_num_threads()))
-        return engines[0]
-
-    def state_dict(next_epoch: int, next_window: int) -> dict:
-        return {"epoch": next_epoch, "window": next_window, "notes": notes,
-                "notes_history": history, "dropped": dropped_by_epoch, "total_steps": total,
-                "sft": asdict(sc)}
-
-    def save_ckpt(next_epoch: int, next_window: int) -> None:
-        if main:
-            ckpt.save(ckpt_root, step, weights=trainable_state(unwrapped), optimizer=optimizer,
-                      scheduler=scheduler, state=state_dict(next_epoch, next_window),
-                      keep=sc.checkpoint_keep)
-        accelerator.wait_for_everyone()
-
-    prefix = None
-    if sc.lora_layers is not None and sc.frozen_cache and world == 1:
-        from lmpolicy.frozen_prefix import FrozenPrefix, num_layers
-
-        first = num_layers(unwrapped) - min(sc.lora_layers, num_layers(unwrapped))
-        if first > 0:
-            prefix = FrozenPrefix(unwrapped, first)
-            if sc.branch_from:  # the trunk's states of the same sequences (sft.save_frozen_cache)
-                reused = prefix.load(Path(str(sc.branch_from)).expanduser() / FROZEN_CACHE_FILE)
-                if reused and main:
-                    accelerator.print(f"sft: {reused} frozen-layer states reused from {sc.branch_from}")
-
-    def refresh(after_epoch: int) -> list:
-        """Re-answer the refresh prompts with the current model; new notes, new examples.
-        ``after_epoch`` -1: before training (a run that starts from sft.init_adapter)."""
-        nonlocal dropped
-        # before training (-1) draws its own subset: the stream of epoch 10**6
-        idx = refresh_indices(len(demos), sc.notes_max_prompts, sc.seed,
-                              after_epoch if after_epoch >= 0 else 10**6)
-        mine = idx[rank::world]
-        done = refresh_notes(gen_loaded, prompts, scorer, demos, notes, mine, cfg.get("generation"),
-                                batch_size=sc.notes_batch_size, engine=note_engine(),
-                                autocast=accelerator.autocast() if notes_autocast else None)
-        records = _gather(accelerator, done.records)
-        for r in records:
-            notes[r["index"]] = r["note"]
-        stats = _stats_of(records, done.stats, world)
-        stats.update({"epoch": after_epoch, "step": step})
-        history.append(stats)
-        if main:
-            ndir = out / "notes"
-            ndir.mkdir(parents=True, exist_ok=True)
-            name = f"epoch-{after_epoch:03d}.jsonl" if after_epoch >= 0 else "initial.jsonl"
-            with (ndir / name).open("w") as handle:
-                for r in sorted(records, key=lambda r: r["index"]):
-                    handle.write(json.dumps(r) + "\n")
-            (ndir / "stats.json").write_text(json.dumps(history, indent=1) + "\n")
-            log.scalars(step, {"parse_pct": stats["parse_pct"], "success_pct": stats["success_pct"],
-                               "seconds_per_100": stats["seconds_per_100"]}, "notes/")
-            when = "before training" if after_epoch < 0 else f"after epoch {after_epoch}"
-            accelerator.print(f"notes {when}: parse {stats['parse_pct']:.0f}%, "
-                              f"success {stats['success_pct']:.0f}%, mix {stats['mix']} "
-                              f"({stats['seconds']:.0f} s)")
-        new_examples, dropped = build_examples(tokenizer, prompts, demos, notes, sc.max_length,
-                                               sc.on_truncate)
-        dropped_by_epoch[str(after_epoch + 1)] = dropped
-        return new_examples
-
-    if sc.init_adapter and sc.failure_notes and step == 0 and epoch == 0 and window == 0 \
-            and not history:
-        examples = refresh(-1)  # the starting model's own failures are the first notes
-    if branched and sc.failure_notes:
-        examples = refresh(epoch - 1)  # the branch point's own failures are the first notes
-    steps_this_call = 0
-    finished = True
-    while epoch < sc.epochs and (sc.max_steps is None or step < sc.max_steps):
-        if sc.failure_notes and sc.notes_dropout > 0:  # this epoch's notes, some dropped
-            examples, _ = build_examples(tokenizer, prompts, demos,
-                                         epoch_notes(notes, sc.seed, epoch, sc.notes_dropout),
-                                         sc.max_length, sc.on_truncate)
-        windows = epoch_windows(len(examples), sc, epoch, world, rank)
-        if prefix is not None:  # the frozen layers' states of this epoch's sequences, once
-            t_cache, before = time.perf_counter(), prefix.computed
-            with accelerator.autocast():
-                prefix.prepare([e.input_ids for e in examples])
-            if prefix.computed > before and main:
-                accelerator.print(f"sft: frozen layers 0-{prefix.first - 1} cached for "
-                                  f"{prefix.computed - before} sequences "
-                                  f"({time.perf_counter() - t_cache:.1f} s)")
-        while window < len(windows):
-            if sc.max_steps is not None and step >= sc.max_steps:
-                break
-            t0 = time.perf_counter()
-            batches = [[examples[i] for i in micro] for micro in windows[window]]
-            n_labels = sum(sum(len(e.completion_ids) for e in b) for b in batches)
-            loss_sum = 0.0
-            for k, batch in enumerate(batches):
-                sync = k == len(batches) - 1
-                ctx = accelerator.no_sync(model) if (world > 1 and not sync) else _null()
-                with ctx:
-                    with accelerator.autocast():
-                        nll = batch_nll(model, batch, pad, device, token_weights, prefix)
-                    accelerator.backward(nll / max(1, n_labels))
-                loss_sum += float(nll.detach())
-            lr = optimizer.param_groups[0]["lr"]
-            grad_norm = float(accelerator.clip_grad_norm_(params, sc.max_grad_norm)) \
-                if sc.max_grad_norm > 0 else float(torch.norm(torch.stack(
-                    [p.grad.detach().norm() for p in params if p.grad is not None])))
-            optimizer.step()
-            scheduler.step()
-            optimizer.zero_grad(set_to_none=True)
-            step += 1
-            steps_this_call += 1
-            window += 1
-            seconds = time.perf_counter() - t0
-            tokens = sum(len(e) for b in batches for e in b)
-            if main and (step % sc.log_every == 0 or window == len(windows)):
-                log.log(step, {"epoch": epoch, "loss": loss_sum / max(1, n_labels), "lr": lr,
-                               "grad_norm": grad_norm, "tokens": tokens * world,
-                               "completion_tokens": n_labels * world,
-                               "tokens_per_s": tokens * world / seconds, "seconds": seconds})
-            bar.update(1)
-            bar.set_postfix(loss=f"{loss_sum / max(1, n_labels):.3f}", epoch=epoch)
-            end_of_epoch = window == len(windows)
-            stopping = stop_after is not None and steps_this_call >= stop_after
-            if not end_of_epoch and (stopping or (sc.checkpoint_every and step % sc.checkpoint_every == 0)
-                                     or (sc.max_steps is not None and step >= sc.max_steps)):
-                save_ckpt(epoch, window)
-            if stopping and not end_of_epoch:
-                finished = False
-                break
-        if not finished:
-            break
-        if window < len(windows):  # max_steps reached mid-epoch
-            break
-        # end of epoch: refresh the notes (failure-driven; every notes_every-th epoch), then checkpoint
-        last = epoch == sc.epochs - 1
-        due = (epoch + 1) % sc.notes_every == 0
-        if sc.failure_notes and ((due and not last) or (last and sc.notes_final)) \
-                and (sc.max_steps is None or step < sc.max_steps or sc.notes_final):
-            examples = refresh(epoch)
-        epoch += 1
-        window = 0
-        stopping = stop_after is not None and steps_this_call >= stop_after
-        save_ckpt(epoch, 0)
-        if stopping and epoch < sc.epochs:
-            finished = False
-            break
-    bar.close()
-    adapter = None
-    if finished:
-        adapter = out / "adapter"
-        if main:
-            unwrapped.save_pretrained(str(adapter), safe_serialization=True)
-            if prefix is not None and sc.save_frozen_cache:
-                prefix.save(out / FROZEN_CACHE_FILE)
-    accelerator.wait_for_everyone()
-    summary = {"step": step, "epochs": epoch, "finished": finished, "examples": len(demos),
-               "dropped": dropped_by_epoch, "notes": history,
-               "mixed_precision": accelerator.mixed_precision, "processes": world,
-               "trainable_params": sum(p.numel() for p in params)}
-    if main:
-        log.close()
-        (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-    return SFTResult(out=out, adapter=adapter, step=step, finished=finished, summary=summary)
+    return SFTTrainer(cfg, scorer=scorer, loaded=loaded).run(stop_after=stop_after)
 
 
 def batch_nll(model: Any, batch: Sequence[Example], pad: int, device: Any,
@@ -655,5 +642,5 @@ def _stats_of(records: list[dict], local: dict, world: int) -> dict:
             "mix": {k: kinds.get(k, 0) for k in NOTE_KINDS}}
 
 
-__all__ = ["SFTResult", "LRSchedule", "epoch_windows", "refresh_notes", "refresh_indices", "train",
+__all__ = ["SFTResult", "SFTTrainer", "epoch_windows", "refresh_notes", "refresh_indices", "train",
            "Example"]

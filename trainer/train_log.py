@@ -3,7 +3,8 @@
 ``TrainLog(out).log(step, {"loss": ..., "lr": ...})`` appends a CSV row (a fixed
 ``columns`` list) and writes the same scalars as TensorBoard events under ``out/tb``. On resume the CSV
 keeps the rows up to the resumed step and drops later ones (a killed run may have logged
-steps that the resumed run repeats).
+steps that the resumed run repeats). The trainers open it through
+:meth:`trainer.engine.TrainingEngine.open_log` (main process only).
 """
 
 from __future__ import annotations
