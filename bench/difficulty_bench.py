@@ -22,7 +22,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -51,12 +50,13 @@ def main() -> None:
     from geomjax.expert import Expert, ExpertConfig
     from geomjax.kernels import KernelConfig
     from geomjax.scene import load_scenes
+    from narrowpass.compose import config_node
     from narrowpass.eval.policies import make_policy, straight_waypoints
 
     skip = set(filter(None, args.skip.split(",")))
     kernel = KernelConfig(collision="exact")
     dens = {name: _densifier(name) for name in ("local", "search")}
-    expert_cfg = ExpertConfig.from_cfg(yaml.safe_load((ROOT / "conf/expert/default.yaml").read_text()))
+    expert_cfg = ExpertConfig()
     splits = {k: load_scenes(v) for k, v in (("id", args.id), ("ood", args.ood)) if v}
     table: dict[str, dict] = {}
 
@@ -105,8 +105,8 @@ def main() -> None:
             "straight (dense)": ("straight", {"planner": {"through_densifier": False}}),
             "astar_full": ("astar_full", {"planner": {"heuristic_weight": 1.5},
                                           "expert": dict(expert_cfg.__dict__)}),
-            "prm_subgoal": ("prm_subgoal", {"planner": yaml.safe_load((ROOT / "conf/baselines/prm_subgoal.yaml").read_text())}),
-            "rrtconnect": ("rrtconnect", {"planner": {**yaml.safe_load((ROOT / "conf/baselines/rrtconnect.yaml").read_text()),
+            "prm_subgoal": ("prm_subgoal", {"planner": config_node("baselines", "prm_subgoal")}),
+            "rrtconnect": ("rrtconnect", {"planner": {**config_node("baselines", "rrtconnect"),
                                                       "time_budget_s": args.rrt_budget}}),
         }
         sub = scenes[: args.planner_n]

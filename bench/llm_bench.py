@@ -4,7 +4,7 @@ What is measured (``lmpolicy`` loading and generation end to end, after a short 
 
 * load: ``load_model(model=smollm2)`` from the cached conversion (the first run converts
   the GGUF, ~20 s, reported separately as ``convert_s``);
-* the prompt: tokens of ``PromptBuilder`` (conf/prompt/default.yaml) for the first ID
+* the prompt: tokens of ``PromptBuilder`` (the default prompt) for the first ID
   scene with three openings (seed 0), K = 3, so 9 rows; ``max_new_tokens`` is the auto
   budget for 9 rows;
 * prefill: one forward pass over the prompt (best and median of 5);
@@ -37,7 +37,7 @@ import sys
 import time
 from pathlib import Path
 
-from narrowpass.compose import scene_ranges
+from narrowpass.compose import config_node, scene_ranges
 
 ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
@@ -63,7 +63,7 @@ def scene_prompt():
     objects = OmegaConf.to_container(OmegaConf.load(conf_dir() / "objects" / "default.yaml"))
     scene = next(s for s in generate_scenes(load_ranges(ranges), objects, 20, 0)
                  if len(s.openings) == 3)
-    builder = PromptBuilder(OmegaConf.to_container(OmegaConf.load(conf_dir() / "prompt" / "default.yaml")))
+    builder = PromptBuilder(config_node("prompt"))
     return scene, builder, builder.messages(scene)
 
 
@@ -78,7 +78,7 @@ def bench_dtype(dtype: str, messages, rows: int, max_new: int | None, reps: int)
     loaded, load_s = _timed(lambda: load_model({"source": "smollm2", "dtype": dtype,
                                                        "device": "cpu"}))
     tok = loaded.tokenizer
-    gen = OmegaConf.to_container(OmegaConf.load(ROOT / "conf" / "generation" / "default.yaml"))
+    gen = config_node("generation")
     if max_new is not None:
         gen["max_new_tokens"] = max_new
     budget = max_new_tokens_for(tok, rows, gen)

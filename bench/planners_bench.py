@@ -27,20 +27,18 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from geomjax.baselines import make_planner
-from geomjax.config import conf_dir
 from geomjax.generator import generate_scenes, load_ranges
 from geomjax.verifier import Case, Verifier
-from narrowpass.compose import compose, scene_ranges
+from narrowpass.compose import compose, config_node, scene_ranges
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def planner_config(name: str) -> dict:
-    return OmegaConf.to_container(OmegaConf.load(conf_dir() / "baselines" / f"{name}.yaml"))
+    return config_node("baselines", name)
 
 
 def run(planners: list[str], n: int, out: Path | None) -> dict:

@@ -3,7 +3,7 @@
     python bench/sft_bench.py [--data data/demos/train.jsonl] [--steps 4] [--threads 1]
                               [--refresh 8] [--out bench/results/sft.json]
 
-Same model (SmolLM2-135M-Instruct, the cached conversion), same LoRA (sft/default.yaml:
+Same model (SmolLM2-135M-Instruct, the cached conversion), same LoRA (the sft defaults:
 r 16, alpha 32, all 7 projections), same sequences (the demos' first ``steps`` examples
 with the default prompt: chat-formatted prompt + demonstration CSV, completion-only loss),
 batch 1, no gradient accumulation, no gradient checkpointing, AdamW, same learning rate.

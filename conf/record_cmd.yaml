@@ -1,6 +1,6 @@
 # `narrowpass record scenes=FILE.jsonl [out=DIR]`: record human demonstrations by keyboard.
 defaults:
-  - record: default    # step sizes and saving rules (conf/record/default.yaml)
+  - record: default    # step sizes and saving rules (narrowpass/settings.py: RecordConfig)
   - verifier: default  # checks behind the live C1/C2 status and the V verdict
   - reward: default    # reward shown with the V verdict
   - densify: local   # the densifier for plans given as waypoints (conf/densify/local.yaml)

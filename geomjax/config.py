@@ -1,10 +1,13 @@
 """One typed reader for every config group: frozen dataclasses from Hydra mappings.
 
 Every group (verifier, reward, densify, expert, baselines, eval, record, prompt ...) is a
-frozen dataclass whose field annotations fix the types and whose field defaults are the
-only place defaults are written (tests hold the YAML files equal to them). A typo in a
-YAML file or an override fails with ``group.field`` named; a string never turns into a
-bool by accident (``"false"`` is rejected for a bool field, not read as ``True``).
+frozen dataclass whose field annotations fix the types and whose fields are the only place
+defaults and their documentation are written: each field is a :func:`setting` (default and
+help text). The composer (:mod:`narrowpass.compose`) stores :func:`defaults_node` of each
+dataclass in Hydra's ConfigStore as the group's default option, ``--help`` prints
+:func:`settings_help`, and the YAML tree keeps only the presets that differ from them. A
+typo in a preset or an override fails with ``group.field`` named; a string never turns
+into a bool by accident (``"false"`` is rejected for a bool field, not read as ``True``).
 """
 
 from __future__ import annotations
@@ -13,9 +16,10 @@ import os
 import types
 import typing
 from collections.abc import Iterable, Mapping
-from dataclasses import fields
+from dataclasses import MISSING, Field, field, fields
 from functools import cache
 from pathlib import Path
+from typing import Any
 
 
 @cache
@@ -104,13 +108,54 @@ def _describe(hint) -> str:
     return {"bool": "true or false", "int": "an integer", "float": "a number"}.get(text, text)
 
 
-def check_fields(config, group: str, checks: Iterable[tuple[bool, str, str]],
+def check_fields(config, group: str, checks: Iterable[tuple[bool, str, str | None]],
                  error: type[Exception] = ValueError) -> None:
     """Raise ``error`` for the first failed ``(ok, field, what)`` check of a config dataclass,
-    naming the setting as the user writes it: ``group.field=value: what``."""
+    naming the setting as the user writes it: ``group.field=value: what`` (``what`` None:
+    ``group.field: invalid value value``). The one range check of every config group."""
     for ok, key, what in checks:
         if not ok:
-            raise error(f"{group}.{key}={getattr(config, key)!r}: {what}")
+            value = getattr(config, key)
+            if what is None:
+                raise error(f"{group}.{key}: invalid value {value!r}")
+            raise error(f"{group}.{key}={value!r}: {what}")
+
+
+def setting(default: Any, help: str) -> Any:  # noqa: A002 - the metadata key Hydra users know
+    """A config field: its default (a mutable dict or list is copied per instance) and the
+    one-line documentation that ``narrowpass CMD --help`` prints for it."""
+    if isinstance(default, (dict, list)):
+        return field(default_factory=lambda: type(default)(default), metadata={"help": help})
+    return field(default=default, metadata={"help": help})
+
+
+def _default(f: Field) -> Any:
+    if f.default is not MISSING:
+        return f.default
+    if f.default_factory is not MISSING:
+        return f.default_factory()
+    return "???"  # required: Hydra's missing value
+
+
+def _plain(value: Any) -> Any:
+    """A default as YAML writes it: tuples as lists, mappings as dicts."""
+    if isinstance(value, (tuple, list)):
+        return [_plain(v) for v in value]
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    return value
+
+
+def defaults_node(cls) -> dict[str, Any]:
+    """The dataclass's defaults as a plain dict in field order: the group's default option in
+    Hydra's ConfigStore (plain, not a structured node, so that types stay checked, and
+    errors worded, by :func:`config_from_mapping` alone)."""
+    return {f.name: _plain(_default(f)) for f in fields(cls)}
+
+
+def settings_help(cls) -> list[tuple[str, Any, str]]:
+    """``(name, default, help)`` of every field, in field order."""
+    return [(f.name, _plain(_default(f)), f.metadata.get("help", "")) for f in fields(cls)]
 
 
 # ------------------------------------------------------------------------------------

@@ -20,76 +20,17 @@ the scene, so a warm cache changes speed, never results.
 from __future__ import annotations
 
 from collections import OrderedDict
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from geomjax.config import config_from_mapping
+from geomjax.densify_config import DensifyConfig, LatticeConfig, LatticeFields  # noqa: F401 - their home
 from geomjax.kernels import KernelConfig
-from geomjax.lattice import LatticeConfig, LatticeTooLarge, SceneLattice
+from geomjax.lattice import LatticeTooLarge, SceneLattice
 from geomjax.runtime import require_dtype
 from geomjax.scene import Scene
 from geomjax.se2 import interpolate
-
-
-@dataclass(frozen=True)
-class DensifyConfig:
-    """Densifier options: conf/densify/default.yaml documents every field."""
-
-    # Lattice (geomjax.lattice.LatticeConfig)
-    xy_resolution: float = 0.1
-    headings: int = 32
-    max_cells: int = 2
-    max_heading_steps: int = 1
-    step_fraction: float = 0.98
-    rotation_weight: float = 0.3
-    step_penalty: float = 0.02
-    clearance: float = 1e-3
-    connector_clearance: float = 0.0
-    batch_edges: int = 4000
-    lookahead_nodes: int = 160
-    row_states: int = 128
-    pad_verts: int = 12
-    pad_obstacles: int = 8
-    dtype: str = "float32"
-    unreachable_penalty: float = 100.0
-    max_nodes: int = 6_000_000
-    # Segment planning
-    window_margin: float = 1.5
-    max_expansions: int = 5000
-    heuristic_weight: float = 1.5
-    straight_first: bool = True
-    straight_step_fraction: float = 0.95
-    cache_scenes: int = 8
-
-    def __post_init__(self) -> None:
-        self.lattice()  # validates the lattice fields
-        if not self.window_margin >= 0:
-            raise ValueError(f"densify.window_margin must be >= 0, got {self.window_margin!r}")
-        if int(self.max_expansions) != self.max_expansions or self.max_expansions < 0:
-            raise ValueError(f"densify.max_expansions must be an integer >= 0, got {self.max_expansions!r}")
-        if not self.heuristic_weight >= 1.0:
-            raise ValueError(f"densify.heuristic_weight must be >= 1, got {self.heuristic_weight!r}")
-        if not 0 < self.straight_step_fraction <= 1:
-            raise ValueError(f"densify.straight_step_fraction must be in (0, 1], got {self.straight_step_fraction!r}")
-        if int(self.cache_scenes) != self.cache_scenes or self.cache_scenes < 1:
-            raise ValueError(f"densify.cache_scenes must be an integer >= 1, got {self.cache_scenes!r}")
-
-    @classmethod
-    def local(cls) -> DensifyConfig:
-        """``densify=local`` (conf/densify/local.yaml, the commands' default): the local
-        connector. ``DensifyConfig()`` itself is ``densify=search``."""
-        return cls(window_margin=0.05, max_expansions=25)
-
-    @classmethod
-    def from_cfg(cls, cfg: Mapping | None) -> DensifyConfig:
-        """From a mapping (a Hydra ``densify`` group); unknown keys are an error naming them."""
-        return config_from_mapping(cls, cfg, "densify")
-
-    def lattice(self) -> LatticeConfig:
-        names = {f.name for f in fields(LatticeConfig)}
-        return LatticeConfig(**{n: getattr(self, n) for n in names})
 
 
 @dataclass(frozen=True, eq=False)

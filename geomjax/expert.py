@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from geomjax.config import config_from_mapping
+from geomjax.config import config_from_mapping, setting
 from geomjax.densify import DenseTrajectory, Densifier, straight_segment, verify_dense
 from geomjax.scene import Scene
 from geomjax.se2 import wrap
@@ -35,18 +35,36 @@ NO_CHAIN = "no K-per-opening waypoint chain the local connector can join"
 
 @dataclass(frozen=True)
 class ExpertConfig:
-    """Expert options: conf/expert/default.yaml documents every field."""
+    """Expert demonstrations (docs/design.md#demonstrations), the ``expert`` group: one
+    whole-scene A* on the densifier's lattice, then K waypoints per opening, kept only if
+    they verify feasible."""
 
-    max_expansions: int = 60000
-    heuristic_weights: tuple[float, ...] = (1.5, 1.0)
-    entry_distances: tuple[float, ...] = (1.0, 0.7, 1.3, 0.45)
-    opening_tolerance: float = 0.05
-    decimals: int = 4
-    verify_collision: str = "exact"
-    dtype: str = "float32"
-    chain: bool = True
-    chain_candidates: int = 28
-    chain_exact: bool = False
+    max_expansions: int = setting(60000, "A* expansion budget for the whole scene (start to goal)")
+    heuristic_weights: tuple[float, ...] = setting((1.5, 1.0),
+                                                   "weighted A* runs tried in turn (the second "
+                                                   "only if the first fails)")
+    entry_distances: tuple[float, ...] = setting((1.0, 0.7, 1.3, 0.45),
+                                                 "entry/exit waypoint distance from the opening, "
+                                                 "in object radii; tried in turn")
+    opening_tolerance: float = setting(0.05,
+                                       "the path's centre must come this close to every opening "
+                                       "rectangle (m)")
+    decimals: int = setting(4,
+                            "waypoints are rounded like the text the model writes, then verified "
+                            "as rounded")
+    verify_collision: str = setting("exact",
+                                    "collision mode of the final feasibility check "
+                                    "(docs/design.md: exact)")
+    dtype: str = setting("float32", "precision of the final verification")
+    chain: bool = setting(True,
+                          "first choose K waypoints per opening among the path's states so that "
+                          "every segment is free as the local connector's straight interpolation "
+                          "(a layered graph + DP); then the extractions above")
+    chain_candidates: int = setting(28, "candidate path states per opening in that layered graph")
+    chain_exact: bool = setting(False,
+                                "false: chain segments are checked with the lattice's clearance "
+                                "(rounding the waypoints cannot flip a verdict); true: against the"
+                                " exact scene")
 
     def __post_init__(self) -> None:
         if int(self.max_expansions) != self.max_expansions or self.max_expansions < 1:

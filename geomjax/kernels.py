@@ -37,17 +37,11 @@ import jax
 import jax.numpy as jnp
 
 from geomjax.batch import BATCH_BUCKETS, VerifyBatch, bucket_pow2
+from geomjax.violations import VIOLATIONS  # noqa: F401 - re-exported: the verdict's names
 
 CollisionMode = Literal["exact", "vertex"]
 
-# Violation codes, in the order of the verdict strings (docs/design.md#verdict; 0 = feasible).
-VIOLATIONS: tuple[str | None, ...] = (
-    None,
-    "out_of_workspace",
-    "collision",
-    "swept_collision",
-    "step_size",
-)
+# Violation codes: VIOLATIONS[code] names one (0 = feasible; geomjax/violations.py).
 CODE_C1, CODE_C2, CODE_C3, CODE_C4 = 1, 2, 3, 4
 
 

@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from geomjax.batch import SceneArrays, bucket_size, pack_batch
+from geomjax.densify_config import LatticeConfig  # noqa: F401 - its home; re-exported
 from geomjax.kernels import KernelConfig, state_checks
 from geomjax.scene import Scene
 from geomjax.se2 import TWO_PI, wrap
@@ -39,54 +40,6 @@ UNKNOWN, FREE, BLOCKED = 0, 1, 2
 # Pre-filter tolerance (m): a float64 box test decides only with this much room to spare,
 # far above float32 rounding of the kernels' vertex positions.
 _PREFILTER_TOL = 1e-5
-
-
-@dataclass(frozen=True)
-class LatticeConfig:
-    """Static lattice and checking options (see conf/densify/default.yaml for meanings)."""
-
-    xy_resolution: float = 0.1
-    headings: int = 32
-    max_cells: int = 2
-    max_heading_steps: int = 1
-    step_fraction: float = 0.98
-    rotation_weight: float = 0.3
-    step_penalty: float = 0.02
-    clearance: float = 1e-3
-    connector_clearance: float = 0.0
-    batch_edges: int = 4000
-    lookahead_nodes: int = 160
-    row_states: int = 128
-    pad_verts: int = 12
-    pad_obstacles: int = 8
-    dtype: str = "float32"
-    unreachable_penalty: float = 100.0
-    max_nodes: int = 6_000_000
-
-    def __post_init__(self) -> None:
-        checks = {
-            "xy_resolution": self.xy_resolution > 0,
-            "headings": self.headings >= 4,
-            "max_cells": self.max_cells >= 1,
-            "max_heading_steps": self.max_heading_steps >= 1,
-            "step_fraction": 0 < self.step_fraction <= 1,
-            "rotation_weight": self.rotation_weight >= 0,
-            "step_penalty": self.step_penalty >= 0,
-            "clearance": self.clearance >= 0,
-            "connector_clearance": self.connector_clearance >= 0,
-            "batch_edges": self.batch_edges >= 1,
-            "lookahead_nodes": self.lookahead_nodes >= 1,
-            "row_states": self.row_states >= 4 and self.row_states % 2 == 0,
-            "pad_verts": self.pad_verts >= 3,
-            "pad_obstacles": self.pad_obstacles >= 1,
-            "dtype": self.dtype in ("float32", "float64"),
-            "unreachable_penalty": self.unreachable_penalty >= 0,
-            "max_nodes": self.max_nodes >= 1,
-        }
-        bad = [name for name, ok in checks.items() if not ok]
-        if bad:
-            name = bad[0]
-            raise ValueError(f"densify.{name}: invalid value {getattr(self, name)!r}")
 
 
 class LatticeTooLarge(ValueError):

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from geomjax.batch import SceneArrays, bucket_pow2, bucket_size, pack_batch
-from geomjax.config import config_from_mapping
+from geomjax.config import config_from_mapping, setting
 from geomjax.kernels import VIOLATIONS, KernelConfig, verify
 from geomjax.runtime import DTYPES, require_dtype
 from geomjax.scene import Scene
@@ -37,13 +37,17 @@ class Case:
 
 @dataclass(frozen=True)
 class VerifierConfig:
-    """The ``verifier`` group (conf/verifier/default.yaml documents every field)."""
+    """Verifier semantics (docs/design.md#verifier-semantics), the ``verifier`` group."""
 
-    collision: str = "exact"
-    substeps: int = 8
-    cost_substeps: bool = True
-    batch_size: int = 256
-    dtype: str = "float32"
+    collision: str = setting("exact",
+                             "exact: polygon/rectangle intersection; vertex: the paper's "
+                             "vertex-in-rectangle test")
+    substeps: int = setting(8, "S: swept-check substeps between consecutive dense states (C3)")
+    cost_substeps: bool = setting(True,
+                                  "also sum C_b and C_o over the C3 substeps (so R == 1 iff "
+                                  "feasible)")
+    batch_size: int = setting(256, "trajectories verified per kernel call by the CLI")
+    dtype: str = setting("float32", "float32 or float64 (float64 enables JAX x64)")
 
     def __post_init__(self) -> None:
         if self.collision not in ("exact", "vertex"):
@@ -62,12 +66,15 @@ class VerifierConfig:
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """The ``reward`` group: cost weights and alpha of R = 1 / (1 + alpha C)."""
+    """Violation cost C(tau) weights and reward R = 1 / (1 + alpha * C)
+    (docs/design.md#violation-cost-and-reward), the ``reward`` group."""
 
-    w_b: float = 1.0
-    w_o: float = 1.0
-    w_s: float = 1.0
-    alpha: float = 1.0
+    w_b: float = setting(1.0, "weight of the boundary term C_b (C1)")
+    w_o: float = setting(1.0,
+                         "weight of the obstacle term C_o (C2; exact mode adds edge and corner "
+                         "terms)")
+    w_s: float = setting(1.0, "weight of the step-size term C_s (C4)")
+    alpha: float = setting(1.0, "reward sensitivity: how fast R decays with the cost")
 
     @classmethod
     def from_cfg(cls, cfg: Mapping | None) -> RewardConfig:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from lmpolicy.model_config import GenerationConfig, _get
+from lmpolicy.model_config import GenerationConfig
 
 # A row the model may plausibly write (two-digit x, negative values, 3 decimals): the
 # token budget per row is measured on it with the actual tokenizer.
@@ -70,9 +70,9 @@ def max_new_tokens_for(tokenizer: Any, rows: int, gen_cfg: Mapping[str, Any] | N
     fixed = gen_cfg.max_new_tokens
     if str(fixed) != "auto":
         return int(fixed)
-    per_row = _get(gen_cfg, "tokens_per_row") or tokens_per_row(tokenizer)
+    per_row = gen_cfg.tokens_per_row or tokens_per_row(tokenizer)
     header = len(tokenizer("x,y,phi\n", add_special_tokens=False).input_ids)
-    margin = int(_get(gen_cfg, "margin_tokens", 16))
+    margin = gen_cfg.margin_tokens
     return header + int(rows) * int(per_row) + margin
 
 

@@ -56,7 +56,7 @@ from typing import Any
 
 import torch
 
-from geomjax.config import check_fields, config_from_mapping
+from geomjax.config import check_fields, config_from_mapping, setting
 from geomjax.errors import UserError
 from lmpolicy.sampling import SampledCompletion
 
@@ -76,16 +76,33 @@ class EngineError(UserError):
 
 @dataclass(frozen=True)
 class EngineConfig:
-    """The ``engine`` group (conf/engine/*.yaml document every field)."""
+    """The generation engine of GRPO rollouts, `eval policy=llm` and the SFT note refresh, the
+    ``engine`` group. engine=auto (these defaults): vLLM on a CUDA device when it is
+    installed, else HF. On a CPU the HF sampler stays the default (start-up 13-35 s, a second
+    copy of the base, no CPU kernel for the tiny test model); engine=vllm asks for vLLM
+    anywhere: on a 2-core AVX2 CPU it samples GRPO steps 1.35x and evaluates 3.5x faster
+    (bench/results/grpo.json)."""
 
-    name: str = "auto"
-    weight_sync: str = "merged"
-    max_model_len: int = 2048
-    max_num_batched_tokens: int = 8192
-    max_lora_rank: int = 16
-    kv_cache_gb: float = 1.0
-    gpu_memory_utilization: float = 0.4
-    enforce_eager: bool = True
+    name: str = setting("auto", "auto | hf | vllm")
+    weight_sync: str = setting("merged",
+                               "vllm: merged (W + scale BA pushed into the running engine; fast on"
+                               " CPU) | lora (a LoRARequest per version; large models on GPUs)")
+    max_model_len: int = setting(2048,
+                                 "vllm: prompt + answer tokens per sequence (KV cache is sized for"
+                                 " it)")
+    max_num_batched_tokens: int = setting(8192,
+                                          "vllm: tokens per engine step; >= max_model_len so no "
+                                          "prefill is chunked (per-task seeds need it on vLLM-CPU)")
+    max_lora_rank: int = setting(16,
+                                 "vllm, weight_sync=lora: largest adapter rank served (an adapter "
+                                 "above it is refused)")
+    kv_cache_gb: float = setting(1.0, "vllm on a CPU: GiB of KV cache (VLLM_CPU_KVCACHE_SPACE)")
+    gpu_memory_utilization: float = setting(0.4,
+                                            "vllm on a GPU: share of GPU memory for weights + KV "
+                                            "cache (the learner needs the rest)")
+    enforce_eager: bool = setting(True,
+                                  "vllm: no torch.compile / CUDA graphs (start-up ~10 s instead of"
+                                  " 1-2.5 min on 2 CPU cores)")
 
     def __post_init__(self) -> None:
         check_fields(self, "engine", [

@@ -11,7 +11,7 @@ import torch
 
 from lmpolicy.chat import chat_text, max_new_tokens_for, prompt_ids, stop_token_ids
 from lmpolicy.loading import LoadedModel
-from lmpolicy.model_config import GenerationConfig, ModelError, _get
+from lmpolicy.model_config import GenerationConfig, ModelError
 
 
 @dataclass(frozen=True)
@@ -41,14 +41,14 @@ def _generation_config(tokenizer: Any, gen_cfg: Mapping[str, Any] | None, max_ne
 
     gen_cfg = GenerationConfig.from_cfg(gen_cfg)
     sample = check_sampling(gen_cfg)
-    temperature = float(_get(gen_cfg, "temperature", 1.0))
-    top_p = float(_get(gen_cfg, "top_p", 1.0))
+    temperature = gen_cfg.temperature
+    top_p = gen_cfg.top_p
     common = dict(max_new_tokens=max_new, eos_token_id=stop_token_ids(tokenizer),
                   pad_token_id=tokenizer.pad_token_id, num_beams=1,
-                  repetition_penalty=float(_get(gen_cfg, "repetition_penalty", 1.0)))
+                  repetition_penalty=gen_cfg.repetition_penalty)
     if sample:
         return HFGenerationConfig(do_sample=True, temperature=temperature, top_p=top_p,
-                                top_k=int(_get(gen_cfg, "top_k", 0)), **common)
+                                top_k=gen_cfg.top_k, **common)
     # Greedy: sampling knobs play no part (and setting them only draws warnings).
     return HFGenerationConfig(do_sample=False, **common)
 
@@ -148,9 +148,9 @@ def generate_detailed(loaded: LoadedModel, prompts: Sequence[Sequence[Mapping[st
         return []
     tok, model = loaded.tokenizer, loaded.model
     gen_cfg = GenerationConfig.from_cfg(gen_cfg)
-    prefill = prefill if prefill is not None else (_get(gen_cfg, "prefill") or "")
+    prefill = prefill if prefill is not None else (gen_cfg.prefill or "")
     if expected_rows is None:
-        if str(_get(gen_cfg, "max_new_tokens", "auto")) == "auto":
+        if str(gen_cfg.max_new_tokens) == "auto":
             raise ValueError("max_new_tokens=auto needs expected_rows (K x openings)")
         rows = [0] * len(prompts)
     elif isinstance(expected_rows, int):
@@ -165,8 +165,8 @@ def generate_detailed(loaded: LoadedModel, prompts: Sequence[Sequence[Mapping[st
     texts = [chat_text(tok, p, prefill) for p in prompts]
     ids = [tok(t, add_special_tokens=False).input_ids for t in texts]
     order = sorted(range(len(prompts)), key=lambda i: (len(ids[i]), i))
-    per_batch = max(1, int(_get(gen_cfg, "batch_size", 8)) // n_samples)
-    seed = int(_get(gen_cfg, "seed", 0))
+    per_batch = max(1, gen_cfg.batch_size // n_samples)
+    seed = gen_cfg.seed
     stops = set(stop_token_ids(tok))
     results: list[list[Completion] | None] = [None] * len(prompts)
     chunks = [order[i:i + per_batch] for i in range(0, len(order), per_batch)]

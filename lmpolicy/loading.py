@@ -18,7 +18,7 @@ from typing import Any
 import torch
 
 from lmpolicy.gguf_cache import smollm2_folder, smollm2_tokenizer_folder
-from lmpolicy.model_config import ModelConfig, ModelError, _get, resolve_device, resolve_dtype
+from lmpolicy.model_config import ModelConfig, ModelError, resolve_device, resolve_dtype
 
 
 @dataclass
@@ -55,22 +55,23 @@ def tiny_llama(tokenizer: Any, cfg: Mapping[str, Any] | None = None) -> Any:
     """A random Llama with the tokenizer's vocabulary; same seed, same weights."""
     from transformers import LlamaConfig, LlamaForCausalLM
 
+    cfg = ModelConfig.from_cfg(cfg)
     config = LlamaConfig(
         vocab_size=len(tokenizer),
-        hidden_size=int(_get(cfg, "hidden_size", 64)),
-        intermediate_size=int(_get(cfg, "intermediate_size", 128)),
-        num_hidden_layers=int(_get(cfg, "num_layers", 2)),
-        num_attention_heads=int(_get(cfg, "num_heads", 4)),
-        num_key_value_heads=int(_get(cfg, "num_kv_heads", 2)),
-        max_position_embeddings=int(_get(cfg, "max_positions", 4096)),
-        initializer_range=float(_get(cfg, "init_std", 0.1)),
+        hidden_size=cfg.hidden_size,
+        intermediate_size=cfg.intermediate_size,
+        num_hidden_layers=cfg.num_layers,
+        num_attention_heads=cfg.num_heads,
+        num_key_value_heads=cfg.num_kv_heads,
+        max_position_embeddings=cfg.max_positions,
+        initializer_range=cfg.init_std,
         tie_word_embeddings=True,
         bos_token_id=tokenizer.bos_token_id,
         eos_token_id=tokenizer.eos_token_id,
         pad_token_id=tokenizer.pad_token_id,
     )
     with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(int(_get(cfg, "seed", 0)))
+        torch.manual_seed(cfg.seed)
         model = LlamaForCausalLM(config)
     return model
 
@@ -111,11 +112,11 @@ def load_model(cfg: Mapping[str, Any]) -> LoadedModel:
     """Load the model that ``cfg`` (the ``model`` config group) names, ready to generate."""
     cfg = ModelConfig.from_cfg(cfg)
     source = cfg.source
-    device = resolve_device(_get(cfg, "device", "auto"))
-    dtype = resolve_dtype(_get(cfg, "dtype", "auto"), device)
+    device = resolve_device(cfg.device)
+    dtype = resolve_dtype(cfg.dtype, device)
     path: Path | None
     if source == "hf":
-        if not _get(cfg, "path"):
+        if not cfg.path:
             raise ModelError("model.path: required with model.source=hf (a local model folder)")
         path = Path(str(cfg.path)).expanduser()
         _check_hf_folder(path)
@@ -126,13 +127,13 @@ def load_model(cfg: Mapping[str, Any]) -> LoadedModel:
         tokenizer = load_tokenizer(path)
         model = load_hf_model(path, dtype)
     elif source == "tiny":
-        tok_path = _get(cfg, "tokenizer")
+        tok_path = cfg.tokenizer
         path = Path(str(tok_path)).expanduser() if tok_path else smollm2_tokenizer_folder(cfg)
         tokenizer = load_tokenizer(path)
         model = tiny_llama(tokenizer, cfg).to(dtype)
     else:
         raise ModelError(f"model.source={source}: expected hf, smollm2 or tiny")
-    adapter = Path(str(_get(cfg, "adapter"))).expanduser() if _get(cfg, "adapter") else None
+    adapter = Path(str(cfg.adapter)).expanduser() if cfg.adapter else None
     if adapter is not None:
         model = load_adapter(model, adapter)
     model.to(device)

@@ -10,7 +10,7 @@ from typing import Any
 
 import torch
 
-from geomjax.config import check_fields, config_from_mapping
+from geomjax.config import check_fields, config_from_mapping, setting
 from geomjax.errors import UserError
 
 DEFAULT_TARGETS = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
@@ -21,24 +21,39 @@ class LoRAError(UserError):
 
 
 @dataclass(frozen=True)
-class LoRAConfig:
-    """An adapter's shape and the seed of its initialisation: what a rollout worker needs to
-    build the learner's adapter before the first weights arrive."""
+class LoRAFields:
+    """An adapter's shape, written once: the ``sft`` group (:class:`trainer.sft_config.SFTConfig`)
+    and :class:`LoRAConfig` inherit these fields; ``grpo`` takes its ``lora_r``,
+    ``lora_alpha`` and ``target_modules`` defaults from here."""
 
-    lora_r: int = 16
-    lora_alpha: float = 32
-    lora_dropout: float = 0.05
-    target_modules: tuple[str, ...] = DEFAULT_TARGETS
-    lora_layers: int | None = None
-    seed: int = 0
+    lora_r: int = setting(16, "LoRA rank")
+    lora_alpha: float = setting(32, "LoRA alpha (scale = alpha / r)")
+    lora_dropout: float = setting(0.05, "dropout on the LoRA input (0: off; deterministic by seed)")
+    target_modules: tuple[str, ...] = setting(DEFAULT_TARGETS, "attention and MLP projections")
+    lora_layers: int | None = setting(None,
+                                      "LoRA on the last N decoder layers only (null: every layer);"
+                                      " backward stops at the first adapted layer")
 
-    def __post_init__(self) -> None:
-        check_fields(self, "lora", [
+    def lora_checks(self) -> list[tuple[bool, str, str]]:
+        """The range checks of the LoRA fields, for :func:`geomjax.config.check_fields`."""
+        return [
             (self.lora_r >= 1, "lora_r", "must be >= 1"),
             (0 <= self.lora_dropout < 1, "lora_dropout", "must be in [0, 1)"),
             (len(self.target_modules) > 0, "target_modules", "must name at least one module"),
-            (self.lora_layers is None or self.lora_layers >= 1, "lora_layers", "null or >= 1"),
-        ], LoRAError)
+            (self.lora_layers is None or self.lora_layers >= 1, "lora_layers",
+             "null (every layer) or >= 1 (the last N decoder layers)"),
+        ]
+
+
+@dataclass(frozen=True)
+class LoRAConfig(LoRAFields):
+    """An adapter's shape and the seed of its initialisation: what a rollout worker needs to
+    build the learner's adapter before the first weights arrive."""
+
+    seed: int = setting(0, "seed of the LoRA initialisation")
+
+    def __post_init__(self) -> None:
+        check_fields(self, "lora", self.lora_checks(), LoRAError)
 
     @classmethod
     def from_cfg(cls, cfg: Mapping[str, Any] | None, group: str = "lora") -> LoRAConfig:

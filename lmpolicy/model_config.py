@@ -12,7 +12,7 @@ from typing import Any
 
 import torch
 
-from geomjax.config import config_from_mapping
+from geomjax.config import config_from_mapping, setting
 from geomjax.errors import UserError
 
 
@@ -53,20 +53,32 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class GenerationConfig:
-    """The ``generation`` group (conf/generation/default.yaml documents every field)."""
+    """How answers are generated (lmpolicy/generation.py: generate), the ``generation`` group.
+    Greedy by default (evaluation); GRPO and pass@k use do_sample=true. Its sampling defaults
+    are also those of ``grpo`` and of a rollout worker (:class:`rollout_workers.worker.WorkerSpec`)."""
 
-    do_sample: bool = False
-    temperature: float = 1.0
-    top_p: float = 1.0
-    top_k: int = 0
-    repetition_penalty: float = 1.0
-    seed: int = 0
-    max_new_tokens: int | str = "auto"
-    tokens_per_row: int | None = None
-    margin_tokens: int = 16
-    batch_size: int = 8
-    prefill: str | None = None
-    exact_rows: bool = False
+    do_sample: bool = setting(False, "false: greedy; true: sample with temperature / top_p / top_k")
+    temperature: float = setting(1.0, "sampling temperature (> 0), used when do_sample=true")
+    top_p: float = setting(1.0, "nucleus sampling mass in (0, 1]; 1: off")
+    top_k: int = setting(0, "keep the k most likely tokens; 0: off")
+    repetition_penalty: float = setting(1.0, "1: off")
+    seed: int = setting(0, "sampling seed (with the batch index): same call, same samples")
+    max_new_tokens: int | str = setting("auto",
+                                        "auto: header + rows x tokens_per_row + margin_tokens; or "
+                                        "an integer")
+    tokens_per_row: int | None = setting(None,
+                                         "null: measured on the tokenizer with a row like "
+                                         "-12.345,-12.345,-3.142")
+    margin_tokens: int = setting(16, "slack on top of the auto budget (end of turn, a stray digit)")
+    batch_size: int = setting(8,
+                              "sequences per generate call (prompts x samples); lower it if memory"
+                              " is short")
+    prefill: str | None = setting(None,
+                                  "text put at the start of the answer (e.g. \"x,y,phi\\n\"); part of"
+                                  " the returned text")
+    exact_rows: bool = setting(False,
+                               "true: structured decoding of the row count (header + exactly K x "
+                               "openings rows, then end of turn); off: Parse measures the model")
 
     def __post_init__(self) -> None:
         if isinstance(self.max_new_tokens, str) and self.max_new_tokens != "auto":

@@ -18,13 +18,14 @@ from typing import Any
 import jinja2
 import numpy as np
 
-from geomjax.config import conf_dir, config_from_mapping
+from geomjax.config import conf_dir, config_from_mapping, setting
 from geomjax.errors import UserError
 from geomjax.scene import Scene, parse_scene
 from geomjax.shapes import extents
+from geomjax.violations import VIOLATION_NAMES
 from lmpolicy.parsing import HEADER, ParseReason, format_number, format_waypoints
 
-VIOLATIONS = ("out_of_workspace", "collision", "swept_collision", "step_size")
+VIOLATIONS = VIOLATION_NAMES  # the verifier's names (geomjax/violations.py)
 
 DEFAULT_NOTES = {
     "failed": "Note: your last attempt failed first at waypoint {waypoint} ({where}), "
@@ -41,15 +42,23 @@ class PromptError(UserError):
 
 @dataclass(frozen=True)
 class PromptConfig:
-    """conf/prompt/*.yaml, validated (field meanings are documented in the YAML)."""
+    """The prompt (lmpolicy/prompts.py), the ``prompt`` group. One template serves SFT, GRPO and
+    evaluation, so a policy is always asked the same way it was trained."""
 
-    template: str = "default.jinja"
-    decimals: int = 3
-    strip_zeros: bool = True
-    answer_decimals: int = 3
-    answer_strip_zeros: bool = True
-    system: str | None = None
-    notes: Mapping[str, str] | None = None
+    template: str = setting("default.jinja",
+                            "Jinja2 file: relative to conf/prompt/, or an absolute path")
+    decimals: int = setting(3, "decimal places of every number in the prompt (rounded)")
+    strip_zeros: bool = setting(True, "print 1.5 not 1.500 (one token per digit: shorter prompts)")
+    answer_decimals: int = setting(3,
+                                   "decimals the model is asked for; demonstrations (SFT targets) "
+                                   "are written with them")
+    answer_strip_zeros: bool = setting(True,
+                                       "demonstrations drop trailing zeros (1.5); false writes "
+                                       "1.500, so every row is the same token count")
+    system: str | None = setting("You are a motion planner. You answer with CSV only.",
+                                 "system message; null: the tokenizer's default")
+    notes: Mapping[str, str] | None = setting(DEFAULT_NOTES,
+                                              "failure-note texts (str.format fields in braces)")
 
     def __post_init__(self) -> None:
         for key in ("decimals", "answer_decimals"):

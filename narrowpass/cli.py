@@ -73,11 +73,14 @@ def usage() -> str:
 def command_help(name: str) -> str:
     """The command's summary, then its config file and every group it selects, with comments.
 
-    Read from the YAML text itself, so the comments (the documentation of each key) show.
+    The command's file is printed as written (its comments document each key); a group's
+    default option lists its dataclass's settings (name, default, help), a preset its own
+    YAML text (what it overrides) and then the defaults it inherits.
     """
     import re
 
     from geomjax.config import conf_path
+    from narrowpass.compose import CONFIG_NODES, config_class, group_options
 
     _, config_name, summary = COMMANDS[name]
     path = conf_path(f"{config_name}.yaml")
@@ -89,12 +92,58 @@ def command_help(name: str) -> str:
            text.rstrip()]
     for group, option in re.findall(r"^\s*-\s*([\w/]+)\s*:\s*([\w.-]+)", text, flags=re.M):
         group_file = conf_path(group, f"{option}.yaml")
+        body: list[str] = []
         if group_file.exists():
-            others = sorted(p.stem for p in conf_path(group).glob("*.yaml"))
-            body = "\n".join("  " + line for line in group_file.read_text().rstrip().splitlines())
-            out += ["", f"{group}: {option}  (choices: {', '.join(others)}; keys as {group}.KEY=...)",
-                    body]
+            body = ["  " + line for line in group_file.read_text().rstrip().splitlines()]
+            bases = CONFIG_NODES.get(group, {})
+            if len(bases) == 1:  # a preset of a dataclass group: the defaults it inherits
+                (base,) = bases
+                body += ["", f"  # inherited from {group}={base}:"]
+                body += _settings_lines(config_class(group, base), docstring=False)
+        elif option in CONFIG_NODES.get(group, {}):
+            body = _settings_lines(config_class(group, option))
+        if body:
+            out += ["", f"{group}: {option}  (choices: {', '.join(group_options(group))}; keys as "
+                    f"{group}.KEY=...)", *body]
     return "\n".join(out)
+
+
+def _settings_lines(cls, docstring: bool = True) -> list[str]:
+    """A config dataclass as YAML-like lines: ``name: default  # help``, indented by two."""
+    import inspect
+    import re
+
+    from geomjax.config import settings_help
+
+    lines = []
+    if docstring:  # the docstring without its reST markup
+        doc = re.sub(r":\w+:`~?([^`]+)`", r"\1", " ".join(inspect.getdoc(cls).split()))
+        lines += [f"  # {part}" for part in _wrap(doc.replace("``", ""), 88)]
+    rows = []
+    for key, value, help_text in settings_help(cls):
+        if isinstance(value, dict) and value:  # a mapping: one line per key below its own
+            rows.append((f"{key}:", help_text))
+            rows += [(f"  {k}: {_yaml_value(v)}", "") for k, v in value.items()]
+        else:
+            rows.append((f"{key}: {_yaml_value(value)}", help_text))
+    width = min(max(len(left) for left, _ in rows), 30)
+    for left, help_text in rows:
+        lines.append(f"  {left.ljust(width)}  # {help_text}" if help_text else f"  {left}")
+    return lines
+
+
+def _wrap(text: str, width: int) -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(text, width, break_on_hyphens=False) or [""]
+
+
+def _yaml_value(value) -> str:
+    """One default as YAML writes it on one line (null, true, [a, b], quoted where needed)."""
+    import yaml
+
+    text = yaml.safe_dump(value, default_flow_style=True, width=10**6, allow_unicode=True)
+    return text.removesuffix("\n").removesuffix("\n...").strip()
 
 
 def print_config(name: str, overrides: Sequence[str]) -> None:

@@ -7,14 +7,115 @@ directory and a Ray worker on another node all compose the same configs.
 
 Every command composes ``<command>_cmd.yaml``; errors are one-line
 :class:`~geomjax.errors.UsageError` naming the setting, never a Hydra traceback.
+
+Each config group with a dataclass has its defaults in that dataclass alone
+(:data:`CONFIG_NODES`): :func:`register_configs` stores them in Hydra's ConfigStore under
+the same group and option name a ``default.yaml`` had (``- sft: default``, ``sft=default``,
+``defaults: [default, _self_]`` of a preset keep working), as plain dicts, so types are
+checked and errors worded by :func:`geomjax.config.config_from_mapping` alone. The YAML
+tree keeps the presets that differ from them and the groups without a dataclass. A
+group's dataclass is imported only when a composition reaches that group, so composing
+``scenes`` never imports torch.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import importlib
+from collections.abc import Iterator, Sequence
 
-from geomjax.config import conf_dir, conf_path
+from geomjax.config import conf_dir, conf_path, defaults_node
 from geomjax.errors import UsageError
+
+# group -> option -> the dataclass ("module:Class") whose defaults are that option's node.
+CONFIG_NODES: dict[str, dict[str, str]] = {
+    "verifier": {"default": "geomjax.verifier:VerifierConfig"},
+    "reward": {"default": "geomjax.verifier:RewardConfig"},
+    "densify": {"search": "geomjax.densify_config:DensifyConfig"},
+    "expert": {"default": "geomjax.expert:ExpertConfig"},
+    "baselines": {"prm_subgoal": "geomjax.baselines.prm:PRMConfig",
+                  "rrtconnect": "geomjax.baselines.rrt:RRTConfig"},
+    "prompt": {"default": "lmpolicy.prompts:PromptConfig"},
+    "generation": {"default": "lmpolicy.model_config:GenerationConfig"},
+    "engine": {"auto": "lmpolicy.engines:EngineConfig"},
+    "ray": {"default": "rollout_workers.ray_session:RayConfig"},
+    "rollout": {"default": "trainer.grpo_config:RolloutConfig"},
+    "sft": {"default": "trainer.sft_config:SFTConfig"},
+    "grpo": {"default": "trainer.grpo_config:GRPOConfig"},
+    "eval": {"default": "narrowpass.settings:EvalSettings"},
+    "record": {"default": "narrowpass.settings:RecordConfig"},
+}
+_registered: set[tuple[str, str]] = set()
+
+
+def config_class(group: str, option: str):
+    """The dataclass whose defaults are ``group=option`` (None for a YAML option)."""
+    path = CONFIG_NODES.get(group, {}).get(option)
+    if path is None:
+        return None
+    module, name = path.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def group_options(group: str) -> list[str]:
+    """Every option of a group: the ConfigStore's and the YAML files', sorted."""
+    yaml = {p.stem for p in conf_path(group).glob("*.yaml")} if conf_path(group).is_dir() else set()
+    return sorted(yaml | set(CONFIG_NODES.get(group, {})))
+
+
+def _defaults_entries(path) -> Iterator[tuple[str | None, str]]:
+    """(group or None for the file's own group, option) of each defaults-list entry of a YAML file."""
+    from omegaconf import OmegaConf
+
+    for entry in OmegaConf.load(path).get("defaults", None) or []:
+        if isinstance(entry, str):
+            if entry != "_self_":
+                yield None, entry.split("@")[0]
+            continue
+        for key, option in entry.items():
+            key = str(key).removeprefix("override ").strip()
+            yield key.lstrip("/").split("@")[0], str(option)
+
+
+def groups_reached(config_name: str) -> set[str]:
+    """The groups a composition of ``<config_name>.yaml`` can reach: its defaults list and,
+    for each of those groups, the defaults lists of every YAML option (a policy names a
+    baseline, a preset its group's default)."""
+    seen: set[str] = set()
+    todo = [group for group, _ in _defaults_entries(conf_path(f"{config_name}.yaml")) if group]
+    while todo:
+        group = todo.pop()
+        if group in seen or group.startswith("hydra"):
+            continue
+        seen.add(group)
+        folder = conf_path(group)
+        for path in sorted(folder.glob("*.yaml")) if folder.is_dir() else []:
+            todo += [other for other, _ in _defaults_entries(path) if other]
+    return seen
+
+
+def register_configs(groups: Sequence[str] | None = None) -> None:
+    """Store each dataclass's defaults (:data:`CONFIG_NODES`) in Hydra's ConfigStore, for
+    ``groups`` (default: all); idempotent."""
+    from hydra.core.config_store import ConfigStore
+
+    store = ConfigStore.instance()
+    for group in CONFIG_NODES if groups is None else groups:
+        for option in CONFIG_NODES.get(group, {}):
+            if (group, option) not in _registered:
+                store.store(group=group, name=option, node=defaults_node(config_class(group, option)))
+                _registered.add((group, option))
+
+
+def config_node(group: str, option: str = "default") -> dict:
+    """``group=option`` as a plain dict: a dataclass's defaults as the ConfigStore holds them,
+    or a YAML option as its file holds it (benchmarks and tests read presets so)."""
+    from hydra.core.config_store import ConfigStore
+    from omegaconf import OmegaConf
+
+    if option in CONFIG_NODES.get(group, {}):
+        register_configs([group])
+        return OmegaConf.to_container(ConfigStore.instance().load(f"{group}/{option}.yaml").node)
+    return OmegaConf.to_container(OmegaConf.load(conf_path(group, f"{option}.yaml")))
 
 
 def compose(config_name: str, overrides: Sequence[str] = (), *, resolve: bool = True,
@@ -31,6 +132,7 @@ def compose(config_name: str, overrides: Sequence[str] = (), *, resolve: bool = 
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
+    register_configs(sorted(groups_reached(config_name)))
     try:
         if GlobalHydra.instance().is_initialized():  # inside a run of a sweep: Hydra's own tree
             cfg = hydra_compose(config_name=config_name, overrides=list(overrides))

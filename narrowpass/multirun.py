@@ -73,9 +73,11 @@ def multirun(config_name: str, overrides: Sequence[str], task_function: Callable
     from omegaconf.errors import OmegaConfBaseException
 
     from geomjax.config import conf_dir
+    from narrowpass.compose import groups_reached, register_configs
 
     version.setbase(None)
     GlobalHydra.instance().clear()
+    register_configs(sorted(groups_reached(config_name)))  # the dataclass defaults (ConfigStore)
     try:
         hydra = Hydra.create_main_hydra2(task_name=task_name,
                                          config_search_path=create_config_search_path(str(conf_dir())))

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from geomjax.config import check_fields, config_from_mapping
+from geomjax.config import check_fields, config_from_mapping, setting
 from geomjax.errors import UserError
 
 MIN_OBJECT_STORE = 80 * 1024 * 1024  # Ray refuses less than 75 MiB
@@ -35,30 +35,30 @@ class RayConfigError(UserError):
 
 @dataclass(frozen=True)
 class RayConfig:
-    """The ``ray`` group.
+    """Ray for the rollout workers (rollout_workers/ray_session.py), the ``ray`` group."""
 
-    * ``address``: None starts a local instance inside this process; ``"auto"`` joins the
-      cluster running on this machine; ``"ray://host:port"`` or ``"host:port"`` joins that.
-    * ``num_cpus``: CPUs the local instance offers (None: the machine's count).
-    * ``object_store_fraction`` / ``object_store_mb``: the local object store, as a
-      fraction of RAM, or in MiB when set (wins).
-    * ``temp_dir``: Ray's session files (absolute; None: Ray's /tmp/ray). Keep it short:
-      Unix socket paths inside it must stay under ~100 characters.
-    * ``namespace``: Ray namespace of the actors; ``timeout_s``: bound on every ``ray.get``
-      of a sync or rollout call (a worker past it counts as hung and is replaced);
-      ``start_timeout_s``: bound on a worker's start (loading the model takes longer than
-      a step); ``log_to_driver``: forward actors' stdout/stderr to this process.
-    """
-
-    address: str | None = None
-    num_cpus: int | None = None
-    object_store_fraction: float = 0.1
-    object_store_mb: int | None = None
-    temp_dir: str | None = None
-    namespace: str = "narrowpass"
-    timeout_s: float = 600.0
-    start_timeout_s: float = 600.0
-    log_to_driver: bool = True
+    address: str | None = setting(None,
+                                  "null: start a local instance in this process | auto: the "
+                                  "cluster on this machine | host:port or ray://host:port")
+    num_cpus: int | None = setting(None,
+                                   "CPUs the local instance offers; null: the machine's count")
+    object_store_fraction: float = setting(0.1,
+                                           "local object store as a fraction of RAM (Ray's own "
+                                           "default is 0.3)")
+    object_store_mb: int | None = setting(None,
+                                          "local object store in MiB (wins over the fraction; >= "
+                                          "80)")
+    temp_dir: str | None = setting(None,
+                                   "absolute folder for Ray's session files (keep it short: socket"
+                                   " paths); null: /tmp/ray")
+    namespace: str = setting("narrowpass", "Ray namespace of the actors")
+    timeout_s: float = setting(600.0,
+                               "bound on a worker's sync or rollout call; a worker past it counts "
+                               "as hung and is replaced")
+    start_timeout_s: float = setting(600.0,
+                                     "bound on a worker's start (loading the model takes longer "
+                                     "than a step)")
+    log_to_driver: bool = setting(True, "forward the workers' stdout / stderr to this process")
 
     def __post_init__(self) -> None:
         checks = [

@@ -58,6 +58,7 @@ from geomjax.config import check_fields
 from geomjax.errors import UserError
 from geomjax.scene import Scene, parse_scene
 from geomjax.scoring import ScoringConfig
+from lmpolicy.model_config import GenerationConfig
 from lmpolicy.sampling import sample_batch, task_generator, task_seed
 from rollout_workers.types import AdapterWeights, RolloutGroup, RolloutTask, tensors_digest
 
@@ -116,12 +117,12 @@ class WorkerSpec:
 
     model: Mapping[str, Any]
     lora: Mapping[str, Any] = field(default_factory=dict)
-    temperature: float = 1.0
-    top_p: float = 1.0
-    top_k: int = 0
-    max_new_tokens: int | str = "auto"
-    tokens_per_row: int | None = None
-    margin_tokens: int = 16
+    temperature: float = GenerationConfig.temperature  # sampling defaults: the generation group's
+    top_p: float = GenerationConfig.top_p
+    top_k: int = GenerationConfig.top_k
+    max_new_tokens: int | str = GenerationConfig.max_new_tokens
+    tokens_per_row: int | None = GenerationConfig.tokens_per_row
+    margin_tokens: int = GenerationConfig.margin_tokens
     prefill: str | None = None
     batch_size: int = 0
     scoring: ScoringConfig = field(default_factory=ScoringConfig)

@@ -98,12 +98,7 @@ def grpo_files(tmp_path_factory) -> dict:
     """4 one-opening scenes (demo records and plain scenes mixed), the
     ``support.GRPO_TEMPLATE`` file, and a tiny "SFT" adapter (random LoRA B, so that it
     differs from the base model)."""
-    import torch
-    from support import GRPO_TEMPLATE, grpo_scene, tiny_model_cfg
-
-    from lmpolicy.loading import load_model
-    from lmpolicy.lora import add_lora
-    from trainer.sft_config import SFTConfig
+    from support import GRPO_TEMPLATE, grpo_scene, save_random_b_adapter, tiny_model_cfg
 
     root = tmp_path_factory.mktemp("grpo")
     (root / "t.jinja").write_text(GRPO_TEMPLATE)
@@ -112,11 +107,5 @@ def grpo_files(tmp_path_factory) -> dict:
         for i in range(4):
             handle.write(json.dumps({"scene": grpo_scene(i), "waypoints": [[3.2, 2.0, 0.0]]} if i % 2
                                     else grpo_scene(i)) + "\n")
-    peft = add_lora(load_model(tiny_model_cfg()).model, SFTConfig(lora_r=4, lora_alpha=8, lora_dropout=0.05))
-    with torch.no_grad():
-        gen = torch.Generator().manual_seed(1)
-        for name, p in peft.named_parameters():
-            if "lora_B" in name:
-                p.copy_(torch.randn(p.shape, generator=gen) * 0.05)
-    peft.save_pretrained(str(root / "sft"), safe_serialization=True)
+    save_random_b_adapter(tiny_model_cfg(), root / "sft")
     return {"root": root, "data": str(data), "adapter": str(root / "sft"), "template": str(root / "t.jinja")}

@@ -24,7 +24,10 @@ from omegaconf import OmegaConf
 
 from geomjax.config import conf_dir
 from geomjax.scene import Scene
-from narrowpass.compose import compose
+from narrowpass.compose import (
+    compose,
+    config_node,  # noqa: F401 - shared with the benchmarks
+)
 
 # ----------------------------------------------------------------------------------- SFT
 
@@ -148,3 +151,22 @@ def answers(scene: Scene) -> list[np.ndarray]:
 def csv(waypoints: np.ndarray) -> str:
     """A plan as the policy's CSV answer (header, 4 decimals)."""
     return "x,y,phi\n" + "\n".join(",".join(f"{v:.4f}" for v in row) for row in waypoints)
+
+
+def save_random_b_adapter(model_cfg: dict, folder, lora_dropout: float = 0.05) -> str:
+    """A tiny "SFT" adapter saved to ``folder``: LoRA r=4 on the model, B drawn at random
+    (seeded), so the adapter changes the policy (a fresh LoRA's B is 0) and KL can grow."""
+    import torch
+
+    from lmpolicy.loading import load_model
+    from lmpolicy.lora import add_lora
+    from trainer.sft_config import SFTConfig
+
+    peft = add_lora(load_model(model_cfg).model, SFTConfig(lora_r=4, lora_alpha=8, lora_dropout=lora_dropout))
+    with torch.no_grad():
+        gen = torch.Generator().manual_seed(1)
+        for name, p in peft.named_parameters():
+            if "lora_B" in name:
+                p.copy_(torch.randn(p.shape, generator=gen) * 0.05)
+    peft.save_pretrained(str(folder), safe_serialization=True)
+    return str(folder)

@@ -40,12 +40,16 @@ workers draw each task's completions from a stream of (rollout seed, task index)
 weights, optimizer, scheduler, RNG states, step and adapter version. So ``resume=true``
 after a kill ends with the adapter of an uninterrupted run. The Accelerator, optimizer,
 clipping, checkpoints and run files are :mod:`trainer.engine`'s, shared with SFT.
+
+The other parts of a run: :mod:`trainer.grpo_config` (the settings),
+:mod:`trainer.grpo_inputs` (inputs checked before anything loads), :mod:`trainer.grpo_batch`
+(rows, collation, log-probs, group statistics), :mod:`trainer.grpo_history` (history and
+summary), :mod:`trainer.grpo_algos` (advantages, policy losses, KL: registries).
 """
 
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections import Counter
 from collections.abc import Mapping, Sequence
@@ -59,9 +63,19 @@ import torch
 from rollout_workers.types import AdapterWeights, RolloutGroup, RolloutTask
 from trainer.engine import TrainingEngine, epoch_order, freeze_base, plain
 from trainer.grpo_algos import group_advantages, k3_kl, policy_loss
-from trainer.grpo_config import GRPOConfig, GRPOError, RolloutConfig
+from trainer.grpo_batch import (
+    VIOLATIONS,
+    Row,
+    batch_rows,
+    collate_rows,
+    completion_logprobs,
+    group_metrics,
+    micro_weight,
+)
+from trainer.grpo_config import GRPOError
+from trainer.grpo_history import finite_or_none, read_history, run_summary, truncate_jsonl
+from trainer.grpo_inputs import check_inputs, scoring_config
 
-VIOLATIONS = ("out_of_workspace", "collision", "swept_collision", "step_size", "unparsed")
 LOG_COLUMNS = ("version", "reward", "reward_std", "frac_reward_zero_std", "kl", "loss", "entropy",
                "clip_ratio/low_mean", "clip_ratio/high_mean", "ratio/mean", "sampler/logp_abs_diff",
                "rows/skipped", "grad_norm", "lr",
@@ -106,121 +120,6 @@ def check_versions(groups: Sequence[RolloutGroup], version: int, max_lag: int) -
     return worst
 
 
-@dataclass(frozen=True)
-class Row:
-    """One completion of the batch: prompt ids, completion ids, the sampler's log-probs
-    (a health check against the learner's own, not the ratio's denominator), advantage."""
-
-    prompt_ids: list[int]
-    completion_ids: list[int]
-    sampler_logprobs: list[float]
-    advantage: float
-
-
-def batch_rows(groups: Sequence[RolloutGroup], advantages: Any, *, mask_truncated: bool = False) -> list[Row]:
-    """The completions that enter the loss: kept groups, non-empty completions (and, with
-    ``mask_truncated``, only finished ones), with their group-relative advantages."""
-    rows = []
-    for k, g in enumerate(groups):
-        if not bool(advantages.keep[k]):
-            continue
-        for j in range(g.group_size):
-            if not g.completion_ids[j] or (mask_truncated and not g.finished[j]):
-                continue
-            rows.append(Row(list(g.prompt_ids), list(g.completion_ids[j]),
-                            list(g.sampling_logprobs[j]), float(advantages.values[k, j])))
-    return rows
-
-
-def collate_rows(rows: Sequence[Row], pad_id: int, device: torch.device) -> dict[str, torch.Tensor]:
-    """[left-padded prompt | right-padded completion]: every completion starts at the same
-    column, so the logits of the last T + 1 positions hold all completion predictions."""
-    p_width = max(len(r.prompt_ids) for r in rows)
-    t_width = max(len(r.completion_ids) for r in rows)
-    ids, attn, cmask, sampler, adv = [], [], [], [], []
-    for r in rows:
-        lp, lc = len(r.prompt_ids), len(r.completion_ids)
-        ids.append([pad_id] * (p_width - lp) + r.prompt_ids + r.completion_ids + [pad_id] * (t_width - lc))
-        attn.append([0] * (p_width - lp) + [1] * (lp + lc) + [0] * (t_width - lc))
-        cmask.append([1.0] * lc + [0.0] * (t_width - lc))
-        sampler.append(r.sampler_logprobs + [0.0] * (t_width - lc))
-        adv.append(r.advantage)
-    attention = torch.tensor(attn, device=device)
-    return {"input_ids": torch.tensor(ids, device=device), "attention_mask": attention,
-            "position_ids": (attention.cumsum(-1) - 1).clamp(min=0),
-            "completion_mask": torch.tensor(cmask, device=device),
-            "sampler_logprobs": torch.tensor(sampler, dtype=torch.float32, device=device),
-            "advantages": torch.tensor(adv, dtype=torch.float32, device=device),
-            "width": torch.tensor(t_width)}
-
-
-def selective_logprobs(logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-    """log softmax(logits)[targets] without the full (B, T, V) log-softmax tensor: gather
-    the chosen tokens' logits and subtract the logsumexp (what TRL and verl do).
-
-    The full log-softmax keeps a second vocabulary-wide tensor alive for backward; here
-    autograd keeps only the input and a (B, T) result.
-    """
-    chosen = logits.gather(-1, targets[..., None]).squeeze(-1)
-    return chosen - torch.logsumexp(logits, dim=-1)
-
-
-def completion_logprobs(model: Any, batch: Mapping[str, torch.Tensor], temperature: float,
-                        *, with_entropy: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """(B, T) log-probs of the completion tokens under ``model`` at ``temperature``, and
-    (without grad) the per-token entropy of the same distributions when asked."""
-    width = int(batch["width"])
-    out = model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"],
-                position_ids=batch["position_ids"], logits_to_keep=width + 1, use_cache=False)
-    logits = out.logits[:, :-1, :].float()  # one fp32 copy (a no-op view for fp32 logits)
-    if temperature != 1.0:
-        logits = logits / temperature
-    targets = batch["input_ids"][:, -width:]
-    logp = selective_logprobs(logits, targets)
-    entropy = None
-    if with_entropy:
-        with torch.no_grad():
-            detached = logits.detach()
-            probs = torch.softmax(detached, dim=-1)
-            entropy = torch.logsumexp(detached, dim=-1) - (probs * detached).sum(-1)
-    return logp, entropy
-
-
-def _micro_weight(loss_type: str, rows: int, tokens: float, total_rows: int, total_tokens: float) -> float:
-    """The share of the step's loss one micro-batch carries: per-token means weigh by
-    tokens, the per-completion aggregations by completions."""
-    if loss_type == "token_mean":
-        return tokens / max(1.0, total_tokens)
-    return rows / max(1, total_rows)
-
-
-def group_metrics(groups: Sequence[RolloutGroup]) -> dict[str, float]:
-    """Reward and verdict statistics of a step's groups (TRL's metric names where they exist)."""
-    rewards = [np.asarray(g.rewards, dtype=np.float64) for g in groups]
-    flat = np.concatenate(rewards) if rewards else np.zeros(0)
-    scores = [s for g in groups for s in g.scores]
-    n = max(1, len(scores))
-    kinds = Counter()
-    for s in scores:
-        if s.get("feasible"):
-            continue
-        kinds["unparsed" if not s.get("parse_ok") else (s.get("violation") or "unparsed")] += 1
-    lengths = [len(c) for g in groups for c in g.completion_ids]
-    finished = [f for g in groups for f in g.finished]
-    out = {"reward": float(flat.mean()) if flat.size else 0.0,
-           "reward_std": float(np.mean([r.std() for r in rewards])) if rewards else 0.0,
-           "frac_reward_zero_std": float(np.mean([np.isclose(r.std(), 0.0) for r in rewards]))
-           if rewards else 0.0,
-           "completions/mean_length": float(np.mean(lengths)) if lengths else 0.0,
-           "completions/clipped_ratio": float(1 - np.mean(finished)) if finished else 0.0,
-           "parse_rate": sum(bool(s.get("parse_ok")) for s in scores) / n,
-           "success_rate": sum(bool(s.get("feasible")) for s in scores) / n,
-           "time/generate": float(sum(g.timings.get("generate_s", 0.0) for g in groups)),
-           "time/score": float(sum(g.timings.get("score_s", 0.0) for g in groups))}
-    out.update({f"violation/{v}": kinds.get(v, 0) / n for v in VIOLATIONS})
-    return out
-
-
 def lora_weights(peft_model: Any, version: int, adapter_name: str = "default") -> AdapterWeights:
     """The adapter's LoRA tensors as float32 NumPy, by peft name (what workers load)."""
     from peft import get_peft_model_state_dict
@@ -230,83 +129,12 @@ def lora_weights(peft_model: Any, version: int, adapter_name: str = "default") -
                           tensors={k: v.detach().float().cpu().numpy().copy() for k, v in state.items()})
 
 
-def check_adapter_folder(path: str | Path, key: str = "adapter") -> Path:
-    path = Path(str(path)).expanduser()
-    if not path.is_dir():
-        raise GRPOError(f"{key}={path}: no such folder (the SFT adapter: narrowpass sft ... out=DIR -> DIR/adapter)")
-    for name in ("adapter_config.json", "adapter_model.safetensors"):
-        if not (path / name).is_file():
-            raise GRPOError(f"{key}={path}: not a peft adapter folder (no {name})")
-    return path
-
-
-def load_training_scenes(path: str | Path) -> list[Any]:
-    """Training scenes: scene lines or demos records ``{"scene": ...}`` (ids unique)."""
-    from geomjax.scene import load_eval_scenes
-
-    path = Path(str(path)).expanduser()
-    if not path.is_file():
-        raise GRPOError(f"data={path}: no such file (training scenes JSONL: scenes or demos records)")
-    return load_eval_scenes(path, None, key="data", error=GRPOError)
-
-
-def scoring_config(cfg: Mapping[str, Any], gc: GRPOConfig) -> Any:
-    """The shared scorer's config (verifier, reward, densify) with ``grpo.alpha`` applied."""
-    from geomjax.scoring import ScoringConfig
-
-    scoring = ScoringConfig.from_cfg(cfg)
-    if gc.alpha is not None:
-        scoring = replace(scoring, reward=replace(scoring.reward, alpha=float(gc.alpha)))
-    return scoring
-
-
 def _freeze_dropout(model: Any) -> None:
     """Train mode (gradient checkpointing acts) with every dropout an identity."""
     model.train()
     for module in model.modules():
         if isinstance(module, torch.nn.Dropout):
             module.eval()
-
-
-@dataclass(frozen=True)
-class Inputs:
-    """A run's typed settings and inputs, checked before anything heavy loads."""
-
-    grpo: GRPOConfig
-    rollout: RolloutConfig
-    model: Any
-    adapter: Path | None
-    scenes: list
-
-
-def check_inputs(cfg: Mapping[str, Any]) -> Inputs:
-    """Every group typed and every input file read (sweeps call it before any job starts);
-    a GRPOError / UserError names the setting or file."""
-    from lmpolicy.model_config import ModelConfig
-    from lmpolicy.prompts import PromptBuilder
-    from rollout_workers.ray_session import RayConfig
-
-    cfg = plain(cfg)
-    gc = GRPOConfig.from_cfg(cfg.get("grpo"))
-    rc = RolloutConfig.from_cfg(cfg.get("rollout"))
-    RayConfig.from_cfg(cfg.get("ray"))
-    model_cfg = ModelConfig.from_cfg(cfg.get("model"))
-    PromptBuilder(cfg.get("prompt"))
-    scoring_config(cfg, gc)
-    if model_cfg.adapter:
-        raise GRPOError("model.adapter: leave it null; the SFT adapter to refine is adapter=DIR")
-    if not cfg.get("data"):
-        raise GRPOError("data=FILE.jsonl: required (training scenes: scenes or demos records)")
-    adapter = None
-    if gc.init == "sft":
-        if not cfg.get("adapter"):
-            raise GRPOError("adapter=DIR: required (the SFT adapter folder; grpo.init=fresh "
-                            "starts from a new LoRA with grpo.reference=base)")
-        adapter = check_adapter_folder(cfg["adapter"])
-    elif cfg.get("adapter"):
-        raise GRPOError("adapter=...: grpo.init=fresh starts from a new LoRA; leave adapter null")
-    return Inputs(grpo=gc, rollout=rc, model=model_cfg, adapter=adapter,
-                  scenes=load_training_scenes(cfg["data"]))
 
 
 # ------------------------------------------------------------------------------------
@@ -610,7 +438,7 @@ class GRPOTrainer:
                                   ref_logp=refs[k], beta=gc.beta_kl, epsilon=gc.epsilon,
                                   epsilon_high=gc.epsilon_high, loss_type=gc.loss_type,
                                   max_completion_length=max_len)
-                w = _micro_weight(gc.loss_type, len(mask), tokens, total_rows, total_tokens)
+                w = micro_weight(gc.loss_type, len(mask), tokens, total_rows, total_tokens)
                 self.accelerator.backward(out.loss * w)
                 sums["loss"] += float(out.loss.detach()) * w / gc.num_iterations
                 sums["clip_low"] += out.clip_low * tokens / (seen_tokens * gc.num_iterations)
@@ -704,8 +532,8 @@ class GRPOTrainer:
                 print(f"grpo: resumed from {last} (step {self.step_index}, version {self.version})")
         self.engine.write_config(self.cfg, self.precision)
         log = self.engine.open_log(LOG_COLUMNS, resume_step=self.step_index if self.cfg.get("resume") else None)
-        history = _read_history(out / "history.jsonl", self.step_index)
-        _truncate_jsonl(out / "completions.jsonl", self.step_index)
+        history = read_history(out / "history.jsonl", self.step_index)
+        truncate_jsonl(out / "completions.jsonl", self.step_index)
         bar = self.engine.progress(gc.progress, total=gc.steps, initial=self.step_index, desc="grpo")
         started = time.perf_counter()
         done_here = 0
@@ -717,7 +545,7 @@ class GRPOTrainer:
                 metrics = self.step()
                 done_here += 1
                 step = self.step_index
-                row = {"step": step, **{k: _num(v) for k, v in metrics.items()}}
+                row = {"step": step, **{k: finite_or_none(v) for k, v in metrics.items()}}
                 history.append(row)
                 with (out / "history.jsonl").open("a") as handle:
                     handle.write(json.dumps(row) + "\n")
@@ -747,48 +575,6 @@ class GRPOTrainer:
                           finished=finished, summary=summary, history=history)
 
 
-def _num(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
-def _read_history(path: Path, upto: int) -> list[dict]:
-    """Rows of ``history.jsonl`` up to step ``upto`` (a resumed run rewrites the rest)."""
-    rows = []
-    if upto and path.is_file():
-        rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-        rows = [r for r in rows if r["step"] <= upto]
-    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    return rows
-
-
-def _truncate_jsonl(path: Path, upto: int) -> None:
-    """Keep the records of steps <= ``upto`` (a resumed run writes the later ones again)."""
-    if not path.is_file():
-        return
-    keep = [line for line in path.read_text().splitlines() if line.strip() and upto
-            and json.loads(line)["step"] <= upto]
-    path.write_text("".join(line + "\n" for line in keep))
-
-
-def run_summary(history: Sequence[Mapping[str, Any]], gc: GRPOConfig, **extra: Any) -> dict:
-    """Final reward / success / kl (mean over the last ``summary_steps`` steps), first reward."""
-    last = list(history)[-gc.summary_steps:]
-
-    def mean(key: str, rows: Sequence[Mapping[str, Any]]) -> float | None:
-        vals = [r[key] for r in rows if r.get(key) is not None]
-        return float(np.mean(vals)) if vals else None
-
-    status = "finished" if extra.get("finished", True) else "stopped"
-    return {"status": status, "reward": mean("reward", last), "success_rate": mean("success_rate", last),
-            "parse_rate": mean("parse_rate", last), "kl": mean("kl", last),
-            "reward_first": mean("reward", list(history)[:1]), "steps_logged": len(history),
-            "summary_steps": len(last),
-            "alpha": gc.alpha, "beta_kl": gc.beta_kl, "group_size": gc.group_size,
-            **{k: (str(v) if isinstance(v, Path) else v) for k, v in extra.items()}}
-
-
 def train(cfg: Mapping[str, Any], *, source: Any = None, loaded: Any = None,
           stop_after: int | None = None) -> GRPOResult:
     """Run GRPO as the composed ``grpo_cmd`` config says (data, adapter, out, resume, grpo, ...).
@@ -806,6 +592,5 @@ def train(cfg: Mapping[str, Any], *, source: Any = None, loaded: Any = None,
 GRPOLearner = GRPOTrainer  # the name the tests and benchmarks drive ``learn()`` through
 
 
-__all__ = ["GRPOLearner", "GRPOResult", "GRPOTrainer", "Row",
-           "batch_rows", "check_versions", "collate_rows", "completion_logprobs", "group_metrics",
-           "lora_weights", "rollout_seed", "run_summary", "step_scene_indices", "train"]
+__all__ = ["GRPOLearner", "GRPOResult", "GRPOTrainer", "check_versions", "lora_weights", "rollout_seed",
+           "step_scene_indices", "train"]

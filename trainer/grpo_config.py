@@ -6,9 +6,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from geomjax.config import check_fields, config_from_mapping
+from geomjax.config import check_fields, config_from_mapping, setting
 from geomjax.errors import UserError
-from lmpolicy.lora import DEFAULT_TARGETS
+from lmpolicy.lora import LoRAFields
+from lmpolicy.model_config import GenerationConfig
 from trainer.sft_config import yaml_no_precision
 
 
@@ -18,49 +19,108 @@ class GRPOError(UserError):
 
 @dataclass(frozen=True)
 class GRPOConfig:
-    """The ``grpo`` group (conf/grpo/default.yaml documents every field and its source)."""
+    """GRPO on the SFT LoRA adapters (the paper's Level 2; trainer/grpo.py), the ``grpo`` group.
+    Names follow TRL's GRPOConfig where the meaning is the same; the paper's sweep axes are
+    alpha, beta_kl and group_size. The logged loss carries no signal at num_iterations=1 while
+    the gradient does (ratio 1: its value is the mean advantage, 0, or with sequence_sum the
+    length-weighted one): see trainer/grpo_algos.py and trainer/grpo.py. Watch reward and kl
+    instead. Presets: grpo=cpu (2 Ray workers, a few minutes on 2 cores), grpo=gpu (the
+    paper's scale)."""
 
-    alpha: float | None = None
-    beta_kl: float = 0.04
-    group_size: int = 8
-    prompts_per_step: int = 8
-    steps: int = 200
-    lr: float = 1.0e-5
-    weight_decay: float = 0.0
-    betas: tuple[float, ...] = (0.9, 0.999)
-    schedule: str = "constant"
-    warmup_steps: int = 0
-    warmup_ratio: float = 0.0
-    temperature: float = 1.0
-    top_p: float = 1.0
-    top_k: int = 0
-    max_new_tokens: int | str = "auto"
-    epsilon: float = 0.2
-    epsilon_high: float | None = None
-    scale_rewards: str = "group"
-    adv_eps: float = 1.0e-4
-    loss_type: str = "sequence_sum"
-    num_iterations: int = 1
-    zero_std_groups: str = "keep"
-    mask_truncated_completions: bool = False
-    max_version_lag: int = 0
-    reference: str = "sft"
-    init: str = "sft"
-    lora_r: int = 16
-    lora_alpha: float = 32
-    target_modules: tuple[str, ...] = DEFAULT_TARGETS
-    micro_batch: int = 4
-    max_grad_norm: float = 1.0
-    gradient_checkpointing: bool = False
-    mixed_precision: str = "auto"
-    seed: int = 0
-    threads: int = 2
-    checkpoint_every: int = 50
-    checkpoint_keep: int = 2
-    log_every: int = 1
-    log_completions: int = 1
-    summary_steps: int = 10
-    progress: bool | str = "auto"
+    alpha: float | None = setting(None,
+                                  "paper: reward R = 1 / (1 + alpha * C) for the GRPO scorer; "
+                                  "null: reward.alpha")
+    beta_kl: float = setting(0.04,
+                             "paper beta_KL (TRL: beta): weight of the k3 KL to the reference; 0: "
+                             "no KL term")
+    group_size: int = setting(8, "paper G (TRL: num_generations): completions sampled per prompt")
+    prompts_per_step: int = setting(8,
+                                    "prompts per GRPO step (batch = prompts_per_step x group_size "
+                                    "completions)")
+    steps: int = setting(200,
+                         "GRPO steps (rollout + update); a step is num_iterations optimizer steps")
+    lr: float = setting(1.0e-5, "peak learning rate (AdamW) of the LoRA weights")
+    weight_decay: float = setting(0.0, "AdamW weight decay")
+    betas: tuple[float, ...] = setting((0.9, 0.999), "AdamW betas")
+    schedule: str = setting("constant",
+                            "learning rate after warm-up: constant | cosine | linear (decay to 0)")
+    warmup_steps: int = setting(0,
+                                "optimizer steps of linear warm-up (used when warmup_ratio is 0)")
+    warmup_ratio: float = setting(0.0,
+                                  "warm-up as a fraction of all optimizer steps (wins over "
+                                  "warmup_steps when > 0)")
+    temperature: float = setting(GenerationConfig.temperature,
+                                 "sampling temperature; the learner divides logits by it too "
+                                 "(ratio 1 at lag 0)")
+    top_p: float = setting(GenerationConfig.top_p,
+                           "nucleus sampling mass in (0, 1]; not reflected in log-probs (as TRL)")
+    top_k: int = setting(GenerationConfig.top_k, "keep the k most likely tokens when sampling; 0: off")
+    max_new_tokens: int | str = setting(GenerationConfig.max_new_tokens,
+                                        "TRL max_completion_length: auto (header + rows x tokens "
+                                        "per row + 16) or an integer")
+    epsilon: float = setting(0.2,
+                             "PPO / TRL epsilon: lower clip of the importance ratio (1 - epsilon)")
+    epsilon_high: float | None = setting(None,
+                                         "TRL / DAPO clip-higher: upper clip 1 + epsilon_high "
+                                         "(DAPO 0.28); null: epsilon")
+    scale_rewards: str = setting("group",
+                                 "TRL: group (paper: A = (R - mean) / (std + eps)) | batch | none "
+                                 "(Dr. GRPO)")
+    adv_eps: float = setting(1.0e-4, "paper epsilon: stabiliser of the advantage's std division")
+    loss_type: str = setting("sequence_sum",
+                             "sequence_sum (paper: sum of log p over tokens) | grpo | token_mean "
+                             "(DAPO) | dr_grpo")
+    num_iterations: int = setting(1,
+                                  "TRL num_iterations (PPO epochs): updates per rollout batch (> "
+                                  "1: ratio and clipping act)")
+    zero_std_groups: str = setting("keep",
+                                   "groups whose G rewards are equal: keep (advantage 0, KL still "
+                                   "acts) | drop (DAPO filter)")
+    mask_truncated_completions: bool = setting(False,
+                                               "TRL / DAPO: completions cut at max_new_tokens "
+                                               "leave the loss")
+    max_version_lag: int = setting(0,
+                                   "0: refuse a group sampled with an older adapter version; N: "
+                                   "accept lag <= N (ratio + clipping correct it)")
+    reference: str = setting("sft",
+                             "KL reference: sft (the frozen SFT adapter, the paper) | base (the "
+                             "bare base model)")
+    init: str = setting("sft",
+                        "start from: sft (the adapter= folder, the paper) | fresh (new LoRA on the"
+                        " base; needs reference=base)")
+    lora_r: int = setting(LoRAFields.lora_r, "LoRA rank (init=fresh only; an SFT adapter keeps its own)")
+    lora_alpha: float = setting(LoRAFields.lora_alpha, "LoRA alpha (init=fresh only)")
+    target_modules: tuple[str, ...] = setting(LoRAFields.target_modules, "LoRA targets (init=fresh only)")
+    micro_batch: int = setting(4,
+                               "sequences per forward/backward (gradient accumulated over the "
+                               "whole step)")
+    max_grad_norm: float = setting(1.0, "gradient clipping by global norm (0: off)")
+    gradient_checkpointing: bool = setting(False,
+                                           "recompute activations in backward (less memory, ~30% "
+                                           "slower)")
+    mixed_precision: str = setting("auto",
+                                   "auto (bf16 where bf16 is fast: a GPU with bf16, a CPU with AMX"
+                                   " / AVX512_BF16; else no; lmpolicy/precision.py) | no | bf16 | "
+                                   "fp16 (GPU only)")
+    seed: int = setting(0,
+                        "seed of the scene order (a permutation per epoch), rollout streams, fresh"
+                        " LoRA init")
+    threads: int = setting(2,
+                           "torch CPU threads of the learner (torch.set_num_threads); 0: leave "
+                           "torch's default")
+    checkpoint_every: int = setting(50,
+                                    "checkpoint every N steps (and at the end); 0: at the end only")
+    checkpoint_keep: int = setting(2, "checkpoints kept (the newest)")
+    log_every: int = setting(1, "steps per CSV / TensorBoard row")
+    log_completions: int = setting(1,
+                                   "groups per step whose answers (text, reward, verdict) go to "
+                                   "completions.jsonl; 0: off")
+    summary_steps: int = setting(10,
+                                 "the run summary's final reward / success / kl: mean over the "
+                                 "last N steps")
+    progress: bool | str = setting("auto",
+                                   "tqdm progress bar: true | false | auto (when stderr is a "
+                                   "terminal)")
 
     def __post_init__(self) -> None:
         from trainer.grpo_algos import ADVANTAGE_SCALINGS, LOSS_AGGREGATIONS
@@ -121,15 +181,30 @@ class GRPOConfig:
 
 @dataclass(frozen=True)
 class RolloutConfig:
-    """The ``rollout`` group (conf/rollout/default.yaml documents every field)."""
+    """GRPO rollout workers (rollout_workers/: sample G completions per prompt, score them with
+    the shared verifier), the ``rollout`` group."""
 
-    num_workers: int = 2
-    cpus_per_worker: float | None = None
-    threads: int = 1
-    batch_size: int = 0
-    max_restarts: int = 3
-    prefill: str | None = None
-    reward_fn: str | None = None
+    num_workers: int = setting(2,
+                               "Ray actors that sample and score; 0: one worker inside the "
+                               "learner's process (no Ray)")
+    cpus_per_worker: float | None = setting(None,
+                                            "Ray logical CPUs per actor (fractions allowed); null:"
+                                            " cluster CPUs / (workers + 2), at most 1")
+    threads: int = setting(1,
+                           "torch threads per Ray worker (the in-process worker uses the learner's"
+                           " grpo.threads)")
+    batch_size: int = setting(0,
+                              "sequences per decode batch; 0: one task (its G samples) per batch "
+                              "(bit-reproducible)")
+    max_restarts: int = setting(3,
+                                "dead or hung workers replaced per rollout call before the step "
+                                "fails")
+    prefill: str | None = setting(None,
+                                  "text put after the assistant header (e.g. \"x,y,phi\\n\"); trained"
+                                  " and scored as part of the answer")
+    reward_fn: str | None = setting(None,
+                                    "module:function (text, scene) -> float that replaces the "
+                                    "verifier's reward (tests, experiments)")
 
     def __post_init__(self) -> None:
         checks = [

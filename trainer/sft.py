@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from geomjax.violations import VIOLATION_NAMES
 from lmpolicy.engines import EngineConfig, VLLMEngine, resolve_engine
 from lmpolicy.lora import add_lora
 from trainer import checkpoint as ckpt
@@ -51,8 +52,7 @@ from trainer.sft_data import (
 
 LOG_COLUMNS = ("epoch", "loss", "lr", "grad_norm", "tokens", "completion_tokens",
                "tokens_per_s", "seconds")
-NOTE_KINDS = ("feasible", "unparsed", "out_of_workspace", "collision", "swept_collision",
-              "step_size", "no_plan")
+NOTE_KINDS = ("feasible", "unparsed", *VIOLATION_NAMES, "no_plan")
 
 
 def load_init_adapter(model: Any, sc: SFTConfig) -> None:
@@ -457,7 +457,7 @@ class SFTTrainer:
         self.log = engine.open_log(LOG_COLUMNS, resume_step=self.step)
         # Generation under CPU bf16 autocast re-casts the fp32 weights at every decoded token:
         # with the LoRA model on 2 threads it was 1.8x slower than plain fp32 (22 s vs 12 s for
-        # 4 answers; conf/sft/default.yaml), so on the CPU the notes come from the weights as
+        # 4 answers; the sft.notes_autocast help), so on the CPU the notes come from the weights as
         # stored (bf16 where bf16 is fast: lmpolicy.precision decides sft.base_dtype=auto).
         self.notes_autocast = sc.notes_autocast is True or (sc.notes_autocast == "auto" and device.type != "cpu")
         precision = precision_report(device, base_dtype=loaded.dtype, lora_dtype="float32",

@@ -8,9 +8,9 @@ from typing import Any
 
 import torch
 
-from geomjax.config import check_fields, config_from_mapping
+from geomjax.config import check_fields, config_from_mapping, setting
 from geomjax.errors import UserError
-from lmpolicy.lora import DEFAULT_TARGETS
+from lmpolicy.lora import LoRAFields
 
 
 class SFTError(UserError):
@@ -18,58 +18,107 @@ class SFTError(UserError):
 
 
 @dataclass(frozen=True)
-class SFTConfig:
-    """The ``sft`` group (conf/sft/default.yaml documents every field)."""
+class SFTConfig(LoRAFields):
+    """LoRA SFT recipe (trainer/sft.py), the ``sft`` group: the LoRA fields
+    (:class:`lmpolicy.lora.LoRAFields`), then the training settings. Presets in conf/sft/
+    inherit these defaults: sft=cpu (reduced scale, <= 10 min on 2 cores), sft=gpu."""
 
-    lora_r: int = 16
-    lora_alpha: float = 32
-    lora_dropout: float = 0.05
-    target_modules: tuple[str, ...] = DEFAULT_TARGETS
-    lora_layers: int | None = None
-    frozen_cache: bool = True
-    init_adapter: str | None = None
-    branch_from: str | None = None
-    branch_epoch: int | None = None
-    lr: float = 2.0e-4
-    weight_decay: float = 0.0
-    betas: tuple[float, ...] = (0.9, 0.999)
-    schedule: str = "cosine"
-    warmup_steps: int = 0
-    warmup_ratio: float = 0.03
-    batch_size: int = 1
-    grad_accum: int = 4
-    epochs: int = 3
-    max_steps: int | None = None
-    max_length: int = 2048
-    on_truncate: str = "error"
-    limit: int | None = None
-    max_grad_norm: float = 1.0
-    gradient_checkpointing: bool = False
-    mixed_precision: str = "auto"
-    base_dtype: str | None = "auto"
-    seed: int = 0
-    threads: int = 2
-    structure_weight: float = 1.0
-    failure_notes: bool = False
-    notes_max_prompts: int | None = None
-    notes_batch_size: int = 8
-    notes_autocast: bool | str = "auto"
-    notes_final: bool = False
-    notes_every: int = 1
-    notes_dropout: float = 0.0
-    save_frozen_cache: bool = False
-    checkpoint_every: int = 0
-    checkpoint_keep: int = 2
-    log_every: int = 1
-    progress: bool | str = "auto"
+    frozen_cache: bool = setting(True,
+                                 "with lora_layers: cache the hidden states entering the first "
+                                 "adapted layer once per sequence (exact: the layers below are "
+                                 "frozen); one process only")
+    save_frozen_cache: bool = setting(False,
+                                      "write those states to out/frozen_cache.safetensors when the"
+                                      " run ends (a branch of it, sft.branch_from, reuses them: "
+                                      "~40 s for 60 demonstrations on 2 cores)")
+    init_adapter: str | None = setting(None,
+                                       "start from this LoRA adapter folder (same r / targets / "
+                                       "layers), e.g. failure-driven SFT continuing a plain SFT "
+                                       "run; with failure_notes its first notes come before "
+                                       "training")
+    branch_from: str | None = setting(None,
+                                      "another sft run folder: start from its checkpoint at the "
+                                      "start of epoch branch_epoch (weights, Adam state, schedule,"
+                                      " data order), e.g. failure-driven SFT sharing a plain run's"
+                                      " first epochs; shapes and schedule must match")
+    branch_epoch: int | None = setting(None,
+                                       "the epoch of branch_from to start at (its run needs "
+                                       "sft.checkpoint_keep large enough to keep it)")
+    lr: float = setting(2.0e-4, "peak learning rate (AdamW)")
+    weight_decay: float = setting(0.0, "AdamW weight decay on the LoRA weights")
+    betas: tuple[float, ...] = setting((0.9, 0.999), "AdamW betas")
+    schedule: str = setting("cosine",
+                            "learning-rate schedule after warm-up: cosine | linear | constant")
+    warmup_steps: int = setting(0,
+                                "optimizer steps of linear warm-up (used when warmup_ratio is 0)")
+    warmup_ratio: float = setting(0.03,
+                                  "warm-up as a fraction of all optimizer steps (wins over "
+                                  "warmup_steps when > 0)")
+    batch_size: int = setting(1, "sequences per micro-batch per device")
+    grad_accum: int = setting(4,
+                              "micro-batches per optimizer step (effective batch = batch_size x "
+                              "grad_accum x devices)")
+    epochs: int = setting(3, "passes over the training set")
+    max_steps: int | None = setting(None,
+                                    "stop after this many optimizer steps (null: run all epochs; a"
+                                    " checkpoint is written there)")
+    max_length: int = setting(2048,
+                              "longest training sequence in tokens (prompt + note + completion)")
+    on_truncate: str = setting("error",
+                               "a sequence longer than max_length: error (fail loudly) | drop "
+                               "(skip it and count it)")
+    limit: int | None = setting(None, "use only the first N demonstrations (null: all)")
+    max_grad_norm: float = setting(1.0, "gradient clipping by global norm (0: off)")
+    gradient_checkpointing: bool = setting(False,
+                                           "recompute activations in backward (less memory, ~30% "
+                                           "slower)")
+    base_dtype: str | None = setting("auto",
+                                     "storage dtype of the frozen base weights: auto (model.dtype,"
+                                     " whose auto is bf16 where bf16 is fast, else float32) | "
+                                     "float32 | bfloat16 | float16; LoRA weights stay float32")
+    mixed_precision: str = setting("auto",
+                                   "auto (bf16 where bf16 is fast: a GPU with bf16, a CPU with AMX"
+                                   " / AVX512_BF16; else no; lmpolicy/precision.py) | no | bf16 | "
+                                   "fp16 (GPU only)")
+    seed: int = setting(0, "seed of LoRA init, data order (a permutation per epoch), dropout")
+    threads: int = setting(2, "torch CPU threads (torch.set_num_threads); 0: leave torch's default")
+    structure_weight: float = setting(1.0,
+                                      "loss weight of the token after each line break (another row"
+                                      " or the end of turn: the row-count decision); 1: the plain "
+                                      "loss")
+    failure_notes: bool = setting(False,
+                                  "true: failure-driven SFT (notes from the current model after "
+                                  "each epoch); false: plain LoRA SFT")
+    notes_max_prompts: int | None = setting(None,
+                                            "re-answer at most this many training prompts per "
+                                            "refresh (a seeded subset; null: all)")
+    notes_batch_size: int = setting(8, "sequences per generate call in the refresh")
+    notes_autocast: bool | str = setting("auto",
+                                         "refresh generation under the training autocast: auto "
+                                         "(GPU yes, CPU no) | true | false. CPU, LoRA model, 2 "
+                                         "threads, 4 answers: 22 s with autocast, 12 s without")
+    notes_final: bool = setting(False,
+                                "also refresh after the last epoch (statistics of the final model;"
+                                " its notes train nothing)")
+    notes_every: int = setting(1,
+                               "refresh the notes after every N-th epoch (1: each epoch, as the "
+                               "paper; 2 halves the refresh time of a many-epoch CPU run)")
+    notes_dropout: float = setting(0.0,
+                                   "each epoch, train each noted example without its note with "
+                                   "this probability (0: the paper; the notes select the failed, "
+                                   "mostly long answers, and evaluation shows no note)")
+    checkpoint_every: int = setting(0,
+                                    "also checkpoint every N optimizer steps (0: at the end of "
+                                    "each epoch only)")
+    checkpoint_keep: int = setting(2, "checkpoints kept (the newest)")
+    log_every: int = setting(1, "optimizer steps per CSV / TensorBoard row")
+    progress: bool | str = setting("auto",
+                                   "tqdm progress bar: true | false | auto (when stderr is a "
+                                   "terminal)")
 
     def __post_init__(self) -> None:
         checks = [
-            (self.lora_r >= 1, "lora_r", "must be >= 1"),
-            (0 <= self.lora_dropout < 1, "lora_dropout", "must be in [0, 1)"),
-            (len(self.target_modules) > 0, "target_modules", "must name at least one module"),
-            (self.lora_layers is None or self.lora_layers >= 1, "lora_layers",
-             "null (every layer) or >= 1 (the last N decoder layers)"),
+            *self.lora_checks(),
             (self.lr > 0, "lr", "must be > 0"),
             (len(self.betas) == 2, "betas", "must be two numbers"),
             (self.schedule in ("cosine", "linear", "constant"), "schedule", "cosine, linear or constant"),

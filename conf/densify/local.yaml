@@ -6,7 +6,7 @@
 # verification). The waypoints, not the densifier, must carry the strategy.
 # `densify=search` is the previous default (1.5 m window, 5000 expansions).
 defaults:
-  - search                # every other field as densify=search (conf/densify/search.yaml)
+  - search                # every other field as densify=search (the defaults of DensifyConfig, geomjax/densify_config.py)
   - _self_
 window_margin: 0.05       # repair window: the segment's own bounding box grown by this (m)
 max_expansions: 25        # repair budget per segment (A* expansions), then straight fallback; measured on 16 hard

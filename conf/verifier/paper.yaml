@@ -1,5 +1,5 @@
 # The paper's literal verifier: vertex test, cost on dense states only. Everything else
-# (substeps, batch size, dtype) comes from default.yaml, so the two cannot drift apart.
+# (substeps, batch size, dtype) comes from verifier=default (VerifierConfig), so the two cannot drift apart.
 defaults:
   - default
   - _self_

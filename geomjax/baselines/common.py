@@ -86,13 +86,6 @@ def config_from_mapping(cls, cfg: Mapping | None, group: str = "baselines"):
     return _typed(cls, cfg, group, PlannerConfigError)
 
 
-def check_settings(group: str, checks: Mapping[str, bool], values) -> None:
-    """Raise PlannerConfigError for the first failed check, naming the field and value."""
-    for name, ok in checks.items():
-        if not ok:
-            raise PlannerConfigError(f"{group}.{name}: invalid value {getattr(values, name)!r}")
-
-
 # ----------------------------------------------------------------------------------------
 # Geometry helpers
 

@@ -43,8 +43,8 @@ from geomjax.baselines.common import (
     NOT_VERIFIED,
     TIMEOUT,
     KernelChecker,
+    PlannerConfigError,
     PlanResult,
-    check_settings,
     config_from_mapping,
     longest_extent,
     planning_arrays,
@@ -53,6 +53,7 @@ from geomjax.baselines.common import (
     straight_fallback,
     true_checker,
 )
+from geomjax.config import check_fields, setting
 from geomjax.kernels import KernelConfig
 from geomjax.scene import Scene
 from geomjax.se2 import interpolate, wrap
@@ -61,29 +62,54 @@ from geomjax.se2 import interpolate_path as densify_path
 
 @dataclass(frozen=True)
 class PRMConfig:
-    """Settings of ``prm_subgoal``; conf/baselines/prm_subgoal.yaml documents each."""
+    """Sub-goal-decomposed PRM (geomjax/baselines/prm.py), ``baselines=prm_subgoal``: plans
+    start -> region of opening 1 -> ... -> goal one leg at a time, greedily (the paper's
+    baseline)."""
 
-    name: str = "prm_subgoal"
-    seed: int = 0
-    time_budget_s: float = 20.0
-    samples_per_round: int = 500
-    region_samples: int = 80
-    max_rounds: int = 6
-    opening_fraction: float = 0.35
-    k_neighbors: int = 12
-    radius: float = 1.5
-    heading_weight: float = 0.5
-    window_margin: float = 1.0
-    window_back: float = 0.5
-    region_depth: tuple[float, ...] = (0.05, 0.6)
-    step_fraction: float = 0.98
-    clearance: float = 1e-4
-    fallback: str = "straight"
-    row_states: int = 128
-    rows_per_call: int = 64
+    name: str = setting("prm_subgoal", "planner id (geomjax.baselines.make_planner)")
+    seed: int = setting(0, "default sampling seed (plan(scene, seed=...) overrides it)")
+    time_budget_s: float = setting(20.0,
+                                   "wall-clock planning budget per scene (s); past it: reason "
+                                   "\"timeout\"")
+    samples_per_round: int = setting(500,
+                                     "free poses sampled per round in a leg's window (invalid ones"
+                                     " dropped)")
+    region_samples: int = setting(80, "sub-goal region poses sampled per round (leg targets)")
+    max_rounds: int = setting(6,
+                              "sampling rounds per leg before the leg (and the plan) fails: \"no "
+                              "path\"")
+    opening_fraction: float = setting(0.35,
+                                      "share of each round's free samples drawn in the opening "
+                                      "(grown by half the object)")
+    k_neighbors: int = setting(12, "roadmap: connect each node to its k nearest neighbours ...")
+    radius: float = setting(1.5,
+                            "... within this SE(2) distance (m, heading counted via "
+                            "heading_weight)")
+    heading_weight: float = setting(0.5, "metres per radian of heading in the SE(2) distance")
+    window_margin: float = setting(1.0,
+                                   "sampling window: leg start and target box grown by this many "
+                                   "object diameters ...")
+    window_back: float = setting(0.5,
+                                 "... but reaching at most this many diameters behind the leg's "
+                                 "start region (legs do not go back)")
+    region_depth: tuple[float, ...] = setting((0.05, 0.6),
+                                              "sub-goal region past an opening's exit face, in "
+                                              "object diameters [near, far]")
+    step_fraction: float = setting(0.98,
+                                   "edges are interpolated at this fraction of the C4 step limits")
+    clearance: float = setting(1e-4,
+                               "planning margin (m) around obstacles and inside the workspace "
+                               "(float32 safety)")
+    fallback: str = setting("straight",
+                            "when not ok: straight = the part found + a straight line to the goal;"
+                            " none = no states")
+    row_states: int = setting(128, "kernel batch shape: states per row ...")
+    rows_per_call: int = setting(64,
+                                 "... and rows per kernel call (the densifier's shape: compiled "
+                                 "once for both)")
 
     def __post_init__(self) -> None:
-        check_settings("baselines", {
+        check_fields(self, "baselines", [(ok, name, None) for name, ok in {
             "time_budget_s": self.time_budget_s > 0,
             "samples_per_round": self.samples_per_round >= 1,
             "region_samples": self.region_samples >= 1,
@@ -101,7 +127,7 @@ class PRMConfig:
             "fallback": self.fallback in ("straight", "none"),
             "row_states": self.row_states >= 4,
             "rows_per_call": self.rows_per_call >= 1,
-        }, self)
+        }.items()], PlannerConfigError)
 
 
 @dataclass(frozen=True)

@@ -39,8 +39,8 @@ from geomjax.baselines.common import (
     NO_PATH,
     NOT_VERIFIED,
     TIMEOUT,
+    PlannerConfigError,
     PlanResult,
-    check_settings,
     config_from_mapping,
     motion_poses,
     planning_arrays,
@@ -49,6 +49,7 @@ from geomjax.baselines.common import (
     straight_fallback,
     true_checker,
 )
+from geomjax.config import check_fields, setting
 from geomjax.kernels import KernelConfig
 from geomjax.scene import Scene
 from geomjax.se2 import interpolate
@@ -82,26 +83,40 @@ def ompl_available() -> bool:
 
 @dataclass(frozen=True)
 class RRTConfig:
-    """Settings of ``rrtconnect``; conf/baselines/rrtconnect.yaml documents each."""
+    """OMPL RRT-Connect on SE(2) (geomjax/baselines/rrt.py), ``baselines=rrtconnect``; needs the
+    ompl wheel (pip install ompl==2.0.1, the 'planners' extra), else the baseline is skipped."""
 
-    name: str = "rrtconnect"
-    seed: int = 0
-    time_budget_s: float = 20.0
-    range: float = 0.0
-    simplify: str = "max"
-    step_fraction: float = 0.98
-    clearance: float = 1e-4
-    fallback: str = "straight"
+    name: str = setting("rrtconnect", "planner id (geomjax.baselines.make_planner)")
+    seed: int = setting(0,
+                        "default seed for OMPL's process-global RNG (plan(scene, seed=...) "
+                        "overrides it)")
+    time_budget_s: float = setting(20.0,
+                                   "wall-clock budget for solve (s); simplification runs after it")
+    range: float = setting(0.0,
+                           "RRT-Connect extension length (SE(2) distance); 0 = OMPL's default (0.2"
+                           " x space extent)")
+    simplify: str = setting("max",
+                            "path simplification: max (until no change; deterministic), timed "
+                            "(rest of budget), none")
+    step_fraction: float = setting(0.98,
+                                   "motions are interpolated at this fraction of the C4 step "
+                                   "limits")
+    clearance: float = setting(1e-4,
+                               "planning margin (m) around obstacles and inside the workspace "
+                               "(float32 safety)")
+    fallback: str = setting("straight",
+                            "when not ok: straight = a straight line start -> goal; none = no "
+                            "states")
 
     def __post_init__(self) -> None:
-        check_settings("baselines", {
+        check_fields(self, "baselines", [(ok, name, None) for name, ok in {
             "time_budget_s": self.time_budget_s > 0,
             "range": self.range >= 0,
             "simplify": self.simplify in ("max", "timed", "none"),
             "step_fraction": 0 < self.step_fraction <= 1,
             "clearance": self.clearance >= 0,
             "fallback": self.fallback in ("straight", "none"),
-        }, self)
+        }.items()], PlannerConfigError)
 
 
 def _ompl_seed(seed: int) -> int:

@@ -91,7 +91,7 @@ def cmd_grpo_multirun(overrides: Sequence[str]) -> None:
     before any job starts; a run that fails later leaves its error in the table.
     """
     from narrowpass.multirun import collect_runs, first_run_overrides, multirun
-    from trainer.grpo import check_inputs
+    from trainer.grpo_inputs import check_inputs
 
     check_inputs(compose_command("grpo_cmd", [o for o in first_run_overrides(overrides)
                                               if not o.startswith("hydra")]))

@@ -23,11 +23,12 @@ import numpy as np
 
 from geomjax.errors import UsageError
 from geomjax.scene import Scene, SceneError, iter_jsonl, parse_scene
+from geomjax.violations import VIOLATIONS
 from narrowpass.compose import compose_command
 from narrowpass.viz.plot import Plan
 
 PLAN_KEYS = ("scene_id", "scene", "waypoints", "states", "verdict", "label", "policy")
-VIOLATION_NAMES = (None, "out_of_workspace", "collision", "swept_collision", "step_size")
+VIOLATION_NAMES = VIOLATIONS  # None (feasible) and the verifier's names
 
 
 def _poses(value: object, where: str, field: str, allow_empty: bool) -> np.ndarray:

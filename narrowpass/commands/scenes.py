@@ -61,14 +61,14 @@ def cmd_scenes(overrides: Sequence[str]) -> None:
 
 
 def _densify_name(densify) -> str:
-    """Which conf/densify/*.yaml the composed densify group equals ("custom" if none)."""
+    """Which ``densify`` option the composed densify group equals ("custom" if none)."""
     from omegaconf import OmegaConf
 
-    from narrowpass.compose import compose
+    from narrowpass.compose import compose, group_options
 
     mine = OmegaConf.to_container(densify, resolve=True)
-    for path in sorted(conf_path("densify").glob("*.yaml")):
-        preset = compose("densify_cmd", [f"densify={path.stem}"], allow_missing=True).densify
+    for option in group_options("densify"):
+        preset = compose("densify_cmd", [f"densify={option}"], allow_missing=True).densify
         if OmegaConf.to_container(preset, resolve=True) == mine:
-            return path.stem
+            return option
     return "custom"

@@ -25,47 +25,15 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from geomjax.config import config_from_mapping
-from geomjax.errors import UsageError
 from geomjax.scene import Scene
 from narrowpass.eval.metrics import compute_metrics, markdown_table
 from narrowpass.eval.policies import Policy, PolicyOutput
-
-
-@dataclass(frozen=True)
-class EvalSettings:
-    """The ``eval`` config group (conf/eval/default.yaml documents every field)."""
-
-    batch_size: int = 8
-    retries: int = 0
-    save_states: bool = False
-    figures: int = 3
-    limit: int | None = None
-    tolerant_parse: bool = False
-    label: str | None = None
-    threads: int = 0
-    merge_adapter: bool = True
-
-    def __post_init__(self) -> None:
-        if self.threads < 0:
-            raise ValueError(f"eval.threads={self.threads}: must be >= 0 (0: every core)")
-        if self.batch_size < 1:
-            raise ValueError(f"eval.batch_size={self.batch_size}: must be >= 1")
-        for name in ("retries", "figures"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"eval.{name}={getattr(self, name)}: must be >= 0")
-        if self.limit is not None and self.limit < 0:
-            raise ValueError(f"eval.limit={self.limit}: must be >= 0 or null")
-
-    @classmethod
-    def from_cfg(cls, cfg: Mapping | None) -> EvalSettings:
-        return config_from_mapping(cls, cfg, "eval", UsageError)
+from narrowpass.settings import EvalSettings  # noqa: F401 - re-exported
 
 
 def _round(a: np.ndarray | None, decimals: int = 5) -> list | None:

@@ -27,12 +27,10 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 
-VIOLATION_COLUMNS = {
-    "out_of_workspace": "c1_pct",
-    "collision": "c2_pct",
-    "swept_collision": "c3_pct",
-    "step_size": "c4_pct",
-}
+from geomjax.violations import VIOLATION_NAMES
+
+# The verifier's violation names (geomjax/violations.py), C1..C4, as table columns.
+VIOLATION_COLUMNS = dict(zip(VIOLATION_NAMES, ("c1_pct", "c2_pct", "c3_pct", "c4_pct"), strict=True))
 
 
 def _pct(k: int, n: int) -> float | None:

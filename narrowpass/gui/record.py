@@ -35,16 +35,15 @@ import os
 import re
 import tempfile
 import threading
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from geomjax.config import config_from_mapping
 from geomjax.errors import UsageError, UserError
 from geomjax.scene import Scene, SceneError
 from geomjax.se2 import wrap
+from narrowpass.settings import RecordConfig  # noqa: F401 - re-exported
 
 # Translation and rotation directions of the motion keys: (dx, dy, dphi) in steps.
 MOTION_KEYS: dict[str, tuple[int, int, int]] = {
@@ -59,36 +58,6 @@ COMMAND_KEYS: dict[str, str] = {
 }
 HELP = ("arrows: move   A/D: rotate   shift: fine   ENTER: record   BACKSPACE/U: undo   "
         "C: clear   R: reset\nS: save   V: densify+verify   N/P: next/prev scene   Q/ESC: quit")
-
-
-@dataclass(frozen=True)
-class RecordConfig:
-    """Step sizes and saving rules (conf/record/default.yaml documents each field)."""
-
-    step_lin: float = 0.05
-    step_ang: float = 0.0872665  # 5 degrees, as conf/record/default.yaml writes it
-    fine: float = 0.2
-    exact_count: bool = True
-    verify_on_save: bool = True
-    demos_file: str = "demonstrations.jsonl"
-    every: int = 2
-    decimals: int = 6
-
-    def __post_init__(self) -> None:
-        for name in ("step_lin", "step_ang", "fine"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise UsageError(f"record.{name}={value}: must be a finite number > 0")
-        if self.every < 1 or not 0 <= self.decimals <= 12:
-            raise UsageError("record.every must be >= 1 and record.decimals in 0..12")
-        if not self.demos_file or Path(self.demos_file).name != self.demos_file:
-            raise UsageError(f"record.demos_file={self.demos_file!r}: a plain file name (it "
-                             "is written inside out=)")
-
-    @classmethod
-    def from_cfg(cls, cfg: Mapping) -> RecordConfig:
-        """From the Hydra ``record`` group; an unknown key is a mistake, not ignored."""
-        return config_from_mapping(cls, cfg, "record", UsageError)
 
 
 Pose = tuple[float, float, float]

@@ -13,7 +13,7 @@ import sys
 
 import numpy as np
 import pytest
-from omegaconf import OmegaConf
+from support import config_node
 
 from geomjax.baselines import PLANNERS, PlannerConfigError, make_planner
 from geomjax.baselines.common import (
@@ -27,7 +27,6 @@ from geomjax.baselines.common import (
 from geomjax.baselines.prm import PRMConfig, PRMSubgoalPlanner, subgoal_regions, travel_axes
 from geomjax.baselines.rrt import OMPLUnavailableError, RRTConfig, ompl_available
 from geomjax.batch import SceneArrays
-from geomjax.config import conf_dir
 from geomjax.generator import generate_scenes, load_ranges
 from geomjax.kernels import KernelConfig
 from geomjax.scene import Scene
@@ -56,7 +55,7 @@ def hand_scene(opening_y=(1.5, 4.5), obj=BAR, name="bar", sid="easy") -> Scene:
 
 
 def yaml_cfg(name: str) -> dict:
-    return OmegaConf.to_container(OmegaConf.load(conf_dir() / "baselines" / f"{name}.yaml"))
+    return config_node("baselines", name)
 
 
 @pytest.fixture(scope="module")
@@ -270,13 +269,11 @@ def test_rrtconnect_without_ompl_raises_import_error(monkeypatch):
 
 @pytest.mark.parametrize("name,cls", [("prm_subgoal", PRMConfig), ("rrtconnect", RRTConfig)])
 def test_yaml_configs_load_and_comment_every_field(name, cls):
-    path = conf_dir() / "baselines" / f"{name}.yaml"
-    cfg = yaml_cfg(name)
+    cfg = yaml_cfg(name)  # the ConfigStore node: the dataclass's defaults
     assert cfg["name"] == name and name in PLANNERS
     assert set(cfg) == {f for f in cls.__dataclass_fields__}
-    for line in path.read_text().splitlines():
-        if line and not line.startswith("#"):
-            assert "#" in line, f"{path.name}: field without a comment: {line!r}"
+    for f in cls.__dataclass_fields__.values():
+        assert f.metadata.get("help"), f"{cls.__name__}.{f.name}: field without a help text"
 
 
 def test_bad_settings_name_the_field():

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from omegaconf import OmegaConf
+from support import config_node
 
 from geomjax.densify import Densifier, DensifyConfig, straight_segment, verify_dense
 from geomjax.generator import generate_scenes, load_ranges
@@ -82,7 +83,7 @@ def lattice_plan(densifier: Densifier, scene: Scene, every: int = 7) -> np.ndarr
 
 
 def test_yaml_defaults_equal_dataclass_defaults():
-    from_yaml = DensifyConfig.from_cfg(OmegaConf.load(CONF / "densify" / "search.yaml"))
+    from_yaml = DensifyConfig.from_cfg(config_node("densify", "search"))
     assert from_yaml == DensifyConfig()
     local = DensifyConfig.local()
     # The local connector differs from search only in its small, bounded repair.

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from omegaconf import OmegaConf
+from support import config_node
 
 from geomjax.densify import Densifier
 from geomjax.expert import NO_PATH, Expert, ExpertConfig, extract_indices
@@ -32,7 +33,7 @@ def expert():
 
 
 def test_yaml_defaults_equal_dataclass_defaults():
-    assert ExpertConfig.from_cfg(OmegaConf.load(CONF / "expert" / "default.yaml")) == ExpertConfig()
+    assert ExpertConfig.from_cfg(config_node("expert")) == ExpertConfig()
     with pytest.raises(ValueError, match="expert.nope"):
         ExpertConfig.from_cfg({"nope": 1})
     with pytest.raises(ValueError, match="expert.entry_distances"):

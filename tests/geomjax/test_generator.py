@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import shapely
 from omegaconf import OmegaConf
+from support import config_node
 
 from geomjax.config import conf_dir
 from geomjax.generator import GeneratorConfigError, generate_scenes, load_ranges
@@ -181,7 +182,7 @@ def test_certified_scenes_carry_a_reverifiable_certificate():
     from geomjax.densify import Densifier, DensifyConfig
 
     local = asdict(DensifyConfig.local())
-    expert = OmegaConf.to_container(OmegaConf.load(conf_dir() / "expert" / "default.yaml"))
+    expert = config_node("expert")
     r = ranges("id")
     first = list(generate_scenes(r, OBJECTS, 2, seed=5, certify=Certifier.from_cfg(local, expert)))
     again = list(generate_scenes(r, OBJECTS, 2, seed=5, certify=Certifier.from_cfg(local, expert)))

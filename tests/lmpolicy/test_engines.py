@@ -13,9 +13,10 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from omegaconf import OmegaConf
+from support import config_node
 
 import lmpolicy.engines as engines
-from geomjax.config import conf_dir, load_yaml
+from geomjax.config import conf_dir
 from lmpolicy.engines import (
     EngineConfig,
     EngineError,
@@ -32,7 +33,7 @@ TINY = OmegaConf.to_container(OmegaConf.load(conf_dir() / "model" / "tiny.yaml")
 
 
 def test_yaml_presets_equal_the_dataclass():
-    assert EngineConfig.from_cfg(load_yaml("engine", "auto.yaml")) == EngineConfig()
+    assert EngineConfig.from_cfg(config_node("engine", "auto")) == EngineConfig()
     for name in ("hf", "vllm"):
         cfg = OmegaConf.to_container(compose("eval_cmd", [f"engine={name}"]), resolve=True)["engine"]
         assert EngineConfig.from_cfg(cfg) == EngineConfig(name=name)

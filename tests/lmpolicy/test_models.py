@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 from omegaconf import OmegaConf
+from support import config_node
 
 from geomjax.config import conf_dir
 from lmpolicy.chat import (
@@ -36,7 +37,7 @@ from lmpolicy.loading import LoadedModel, load_model, tiny_llama
 from lmpolicy.model_config import GenerationConfig, ModelError, resolve_device, resolve_dtype
 
 TINY = OmegaConf.to_container(OmegaConf.load(conf_dir() / "model" / "tiny.yaml"))
-GEN = OmegaConf.to_container(OmegaConf.load(conf_dir() / "generation" / "default.yaml"))
+GEN = config_node("generation")
 SAMPLE = {**GEN, "do_sample": True, "temperature": 1.0, "max_new_tokens": 6}
 GREEDY = {**GEN, "max_new_tokens": 6}
 

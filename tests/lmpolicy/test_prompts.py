@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from omegaconf import OmegaConf
+from support import config_node
 
 from geomjax.config import conf_dir
 from geomjax.generator import generate_scenes, load_ranges
@@ -18,7 +19,7 @@ from lmpolicy.parsing import ParseReason, parse_waypoints
 from lmpolicy.prompts import PromptBuilder, PromptError, failure_note, note_for
 from narrowpass.compose import scene_ranges
 
-DEFAULT_CFG = OmegaConf.to_container(OmegaConf.load(conf_dir() / "prompt" / "default.yaml"))
+DEFAULT_CFG = config_node("prompt")  # PromptConfig's defaults (the ConfigStore node)
 
 
 @pytest.fixture(scope="module")
@@ -194,7 +195,7 @@ def test_bad_configs_fail_with_the_setting_named(tmp_path: Path, scenes):
 
 def test_hydra_config_node_is_accepted(scenes):
     """Callers pass the composed ``prompt`` group (a DictConfig), not a plain dict."""
-    node = OmegaConf.load(conf_dir() / "prompt" / "default.yaml")
+    node = OmegaConf.create(DEFAULT_CFG)
     assert PromptBuilder(node).render(scenes[0]) == PromptBuilder(DEFAULT_CFG).render(scenes[0])
     assert PromptBuilder(None).render(scenes[0])  # all defaults
 

@@ -10,8 +10,9 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from support import config_node
 
-from geomjax.config import conf_dir, load_yaml
+from geomjax.config import conf_dir
 from narrowpass.cli import COMMANDS, main
 from narrowpass.compose import compose
 
@@ -87,7 +88,7 @@ def test_cfg_job_shows_overrides_and_inherited_presets(capsys):
 
 
 def test_presets_inherit_their_defaults():
-    default, paper = load_yaml("verifier", "default.yaml"), compose("verify_cmd", ["verifier=paper",
+    default, paper = config_node("verifier"), compose("verify_cmd", ["verifier=paper",
                                                                                     "input=a", "output=b"]).verifier
     assert set(paper) == set(default)
     assert {k for k in default if paper[k] != default[k]} == {"collision", "cost_substeps"}

@@ -16,15 +16,15 @@ from dataclasses import asdict
 import pytest
 import torch
 from omegaconf import OmegaConf
-from support import FixedSource, grpo_cfg, grpo_scene, tiny_model_cfg
+from support import FixedSource, config_node, grpo_cfg, grpo_scene, tiny_model_cfg
 
-from geomjax.config import load_yaml
 from geomjax.errors import UserError
 from lmpolicy.chat import prompt_ids
 from lmpolicy.loading import load_model
 from narrowpass.compose import compose
 from rollout_workers.types import RolloutGroup
-from trainer.grpo import GRPOLearner, Row, step_scene_indices, train
+from trainer.grpo import GRPOLearner, step_scene_indices, train
+from trainer.grpo_batch import Row
 from trainer.grpo_config import GRPOConfig, GRPOError, RolloutConfig
 
 torch.set_num_threads(1)
@@ -76,7 +76,7 @@ def test_yaml_defaults_equal_the_dataclasses():
     from rollout_workers.ray_session import RayConfig
 
     for cls, group in ((GRPOConfig, "grpo"), (RolloutConfig, "rollout"), (RayConfig, "ray")):
-        yaml = load_yaml(group, "default.yaml")
+        yaml = config_node(group)  # the ConfigStore node: the dataclass's own defaults
         assert set(yaml) == set(asdict(cls())), group
         assert cls.from_cfg(yaml) == cls(), group
     for preset, workers in (("cpu", 2), ("gpu", 0)):
@@ -205,7 +205,7 @@ def test_the_loop_raises_a_toy_reward_and_the_adapter_loads_in_eval(files, tmp_p
     assert (tmp_path / "toy" / "log.csv").read_text().count("\n") == 7 and any((tmp_path / "toy" / "tb").iterdir())
     assert result.summary["reward"] == pytest.approx(sum(rewards) / 6)  # summary_steps 10 > 6 steps
     # what `narrowpass eval policy=llm model.adapter=OUT/adapter` loads is the trained policy
-    from trainer.grpo import collate_rows, completion_logprobs
+    from trainer.grpo_batch import collate_rows, completion_logprobs
 
     group = _group(learner, TEXTS, [0.0] * 4)
     rows = [Row(group.prompt_ids, c, [0.0] * len(c), 0.0) for c in group.completion_ids]

@@ -95,7 +95,7 @@ def test_clipping_and_kl_term_by_hand():
 def test_selective_logprobs_equal_the_full_log_softmax(batch, length, vocab, scale, seed):
     """gather - logsumexp is log_softmax's chosen entries, in value and gradient, at any
     logit scale (large logits included)."""
-    from trainer.grpo import selective_logprobs
+    from trainer.grpo_batch import selective_logprobs
 
     gen = torch.Generator().manual_seed(seed)
     logits = (torch.randn(batch, length, vocab, generator=gen, dtype=torch.float64) * scale).requires_grad_(True)

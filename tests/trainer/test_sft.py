@@ -42,7 +42,9 @@ def tiny():
 def test_yaml_defaults_equal_the_dataclass():
     from dataclasses import asdict
 
-    yaml = OmegaConf.to_container(OmegaConf.load(conf_dir() / "sft" / "default.yaml"))
+    from support import config_node
+
+    yaml = config_node("sft")  # the ConfigStore node: SFTConfig's own defaults
     assert set(yaml) == set(asdict(SFTConfig()))
     typed = SFTConfig.from_cfg(yaml)
     assert typed == SFTConfig()
