@@ -19,6 +19,8 @@ Sections:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from omegaconf import OmegaConf
 
@@ -170,3 +172,44 @@ def save_random_b_adapter(model_cfg: dict, folder, lora_dropout: float = 0.05) -
                 p.copy_(torch.randn(p.shape, generator=gen) * 0.05)
     peft.save_pretrained(str(folder), safe_serialization=True)
     return str(folder)
+
+
+def line(a, b, step: float = 0.2) -> np.ndarray:
+    """Dense states from pose a to pose b, steps well inside the C4 limits."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    n = max(1, math.ceil(np.linalg.norm(b[:2] - a[:2]) / step))
+    return a + np.linspace(0, 1, n + 1)[:, None] * (b - a)
+
+
+class StraightDensifier:
+    """A fake with the densifier's API: straight segments at 0.2 m per step, each marked
+    planned (no fallback), so figure and GUI tests need no lattice."""
+
+    def densify_many(self, scene, waypoint_sets):
+        return [self.densify(scene, w) for w in waypoint_sets]
+
+    def densify(self, scene, waypoints):
+        from types import SimpleNamespace
+
+        poses = [np.asarray(scene.start), *np.asarray(waypoints).reshape(-1, 3), np.asarray(scene.goal)]
+        states, segment = [poses[0]], [0]  # the start belongs to "segment 0" (docs/densifier.md#segments)
+        for j in range(len(poses) - 1):
+            part = line(poses[j], poses[j + 1])[1:]
+            states.extend(part)
+            segment.extend([j + 1] * len(part))
+        return SimpleNamespace(states=np.asarray(states), segment=np.asarray(segment),
+                               fallback=np.zeros(len(poses) - 1, bool))
+
+
+def tiny_scene(scene_id: str = "t-000001", goal_y: float = 2.0, k: int = 1) -> Scene:
+    """6 x 4 workspace, one wall at x = 3 with an opening at y in [1.6, 2.4], a bar; K = k."""
+    return Scene.model_validate({
+        "id": scene_id, "split": "id",
+        "workspace": {"x": [0.0, 6.0], "y": [0.0, 4.0]},
+        "obstacles": [{"x": [2.8, 3.2], "y": [0.0, 1.6]}, {"x": [2.8, 3.2], "y": [2.4, 4.0]}],
+        "openings": [{"x": [2.8, 3.2], "y": [1.6, 2.4]}],
+        "object": {"name": "bar", "vertices": BAR},
+        "start": [1.0, 2.0, 0.0], "goal": [5.0, goal_y, 0.0],
+        "limits": {"max_step_lin": 0.25, "max_step_ang": 0.2618},
+        "waypoints_per_opening": k,
+    })

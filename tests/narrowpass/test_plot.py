@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import json
-import math
 import sys
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from matplotlib.figure import Figure
+from support import StraightDensifier, line, tiny_scene
 
-from geomjax.scene import Scene
 from geomjax.scoring import PlanScorer
 from narrowpass.cli import main
 from narrowpass.viz.plot import (
@@ -25,46 +23,6 @@ from narrowpass.viz.plot import (
     save_plan_grid,
     save_scene_grid,
 )
-
-BAR = [[-0.5, -0.1], [0.5, -0.1], [0.5, 0.1], [-0.5, 0.1]]
-
-
-def tiny_scene(scene_id: str = "t-000001", goal_y: float = 2.0) -> Scene:
-    """6 x 4 workspace, one wall at x = 3 with an opening at y in [1.6, 2.4], a bar."""
-    return Scene.model_validate({
-        "id": scene_id, "split": "id",
-        "workspace": {"x": [0.0, 6.0], "y": [0.0, 4.0]},
-        "obstacles": [{"x": [2.8, 3.2], "y": [0.0, 1.6]}, {"x": [2.8, 3.2], "y": [2.4, 4.0]}],
-        "openings": [{"x": [2.8, 3.2], "y": [1.6, 2.4]}],
-        "object": {"name": "bar", "vertices": BAR},
-        "start": [1.0, 2.0, 0.0], "goal": [5.0, goal_y, 0.0],
-        "limits": {"max_step_lin": 0.25, "max_step_ang": 0.2618},
-        "waypoints_per_opening": 1,
-    })
-
-
-def line(a, b, step: float = 0.2) -> np.ndarray:
-    """Dense states from pose a to pose b, steps well inside the C4 limits."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    n = max(1, math.ceil(np.linalg.norm(b[:2] - a[:2]) / step))
-    return a + np.linspace(0, 1, n + 1)[:, None] * (b - a)
-
-
-class StraightDensifier:
-    """Stand-in with the densifier's API: straight segments, every one marked planned."""
-
-    def densify_many(self, scene, waypoint_sets):
-        return [self.densify(scene, w) for w in waypoint_sets]
-
-    def densify(self, scene, waypoints):
-        poses = [np.asarray(scene.start), *np.asarray(waypoints).reshape(-1, 3), np.asarray(scene.goal)]
-        states, segment = [poses[0]], [0]  # the start belongs to "segment 0" (docs/densifier.md#segments)
-        for j in range(len(poses) - 1):
-            part = line(poses[j], poses[j + 1])[1:]
-            states.extend(part)
-            segment.extend([j + 1] * len(part))
-        return SimpleNamespace(states=np.asarray(states), segment=np.asarray(segment),
-                               fallback=np.zeros(len(poses) - 1, bool))
 
 
 @pytest.fixture(scope="module")

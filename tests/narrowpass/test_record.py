@@ -18,6 +18,7 @@ import pytest
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.backend_bases import KeyEvent  # noqa: E402
+from support import StraightDensifier, tiny_scene  # noqa: E402
 
 from geomjax.errors import UsageError
 from geomjax.scene import Scene  # noqa: E402
@@ -33,45 +34,13 @@ from narrowpass.gui.record import (  # noqa: E402
 )
 from narrowpass.viz.plot import FAILURE_GID  # noqa: E402
 
-BAR = [[-0.5, -0.1], [0.5, -0.1], [0.5, 0.1], [-0.5, 0.1]]
-CFG = RecordConfig(step_lin=0.1, step_ang=0.1, fine=0.5)
-GUI_CFG = RecordConfig(step_lin=0.2, step_ang=0.1)  # bigger steps: fewer (slow) redraws
-
-
-def tiny_scene(scene_id: str = "t-000001", goal_y: float = 2.0, k: int = 1) -> Scene:
-    """6 x 4 workspace, one wall at x = 3 with an opening at y in [1.6, 2.4], a bar."""
-    return Scene.model_validate({
-        "id": scene_id, "split": "id",
-        "workspace": {"x": [0.0, 6.0], "y": [0.0, 4.0]},
-        "obstacles": [{"x": [2.8, 3.2], "y": [0.0, 1.6]}, {"x": [2.8, 3.2], "y": [2.4, 4.0]}],
-        "openings": [{"x": [2.8, 3.2], "y": [1.6, 2.4]}],
-        "object": {"name": "bar", "vertices": BAR},
-        "start": [1.0, 2.0, 0.0], "goal": [5.0, goal_y, 0.0],
-        "limits": {"max_step_lin": 0.25, "max_step_ang": 0.2618},
-        "waypoints_per_opening": k,
-    })
-
-
-class StraightDensifier:
-    """Stand-in with the densifier's API: straight segments at 0.2 m per step."""
-
-    def densify_many(self, scene, waypoint_sets):
-        return [self.densify(scene, w) for w in waypoint_sets]
-
-    def densify(self, scene, waypoints):
-        poses = [np.asarray(scene.start), *np.asarray(waypoints).reshape(-1, 3), np.asarray(scene.goal)]
-        states, segment = [poses[0]], [0]  # the start belongs to "segment 0" (docs/densifier.md#segments)
-        for j in range(len(poses) - 1):
-            n = max(1, math.ceil(np.linalg.norm(poses[j + 1][:2] - poses[j][:2]) / 0.2))
-            part = poses[j] + np.linspace(0, 1, n + 1)[1:, None] * (poses[j + 1] - poses[j])
-            states.extend(part)
-            segment.extend([j + 1] * len(part))
-        return SimpleNamespace(states=np.asarray(states), segment=np.asarray(segment),
-                               fallback=np.zeros(len(poses) - 1, bool))
-
 
 def press(state, *keys):
     return [state.handle_key(k) for k in keys]
+
+
+CFG = RecordConfig(step_lin=0.1, step_ang=0.1, fine=0.5)
+GUI_CFG = RecordConfig(step_lin=0.2, step_ang=0.1)  # bigger steps: fewer (slow) redraws
 
 
 def test_state_moves_rotates_and_clamps():
