@@ -60,6 +60,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from lmpolicy.adapter_card import write_card
 from rollout_workers.types import AdapterWeights, RolloutGroup, RolloutTask
 from trainer.engine import TrainingEngine, epoch_order, freeze_base, plain
 from trainer.grpo_algos import group_advantages, k3_kl, policy_loss
@@ -568,6 +569,7 @@ class GRPOTrainer:
         if finished:
             adapter = out / "adapter"
             self.peft.save_pretrained(str(adapter), selected_adapters=["default"], safe_serialization=True)
+            write_card(adapter, self.cfg, trained_by="grpo", precision=self.precision)
         summary = run_summary(history, gc, finished=finished, step=self.step_index, version=self.version,
                               seconds=time.perf_counter() - started, adapter=adapter)
         self.engine.write_summary(summary)

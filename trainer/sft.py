@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from geomjax.violations import VIOLATION_NAMES
+from lmpolicy.adapter_card import write_card
 from lmpolicy.engines import EngineConfig, VLLMEngine, resolve_engine
 from lmpolicy.lora import add_lora
 from trainer import checkpoint as ckpt
@@ -467,6 +468,7 @@ class SFTTrainer:
         if engine.main:
             announce("sft", precision)
         engine.write_config(self.cfg, precision)
+        self.precision = precision
         self.bar = engine.progress(sc.progress, total=self.total, initial=self.step, desc="sft")
         self.pad = self.tokenizer.pad_token_id
         self.token_weights = structure_weights(self.tokenizer, sc.structure_weight)
@@ -566,6 +568,7 @@ class SFTTrainer:
             adapter = out / "adapter"
             if main:
                 self.unwrapped.save_pretrained(str(adapter), safe_serialization=True)
+                write_card(adapter, self.cfg, trained_by="sft", precision=self.precision)
                 if prefix is not None and sc.save_frozen_cache:
                     prefix.save(out / FROZEN_CACHE_FILE)
         accelerator.wait_for_everyone()

@@ -59,6 +59,15 @@ def cmd_eval(overrides: Sequence[str]) -> None:
     scenes = load_eval_scenes(cfg.scenes, settings.limit)
     plain = OmegaConf.to_container(cfg, resolve=True)
     name = str(cfg.policy.name)
+    card = None
+    if name == "llm":  # an adapter is scored with the prompt and base it was trained with
+        from lmpolicy.adapter_card import apply_card, read_card
+
+        adapter = (plain.get("model") or {}).get("adapter")
+        plain, warnings = apply_card(plain, overrides, adapter, "model.adapter")
+        card = read_card(adapter) if adapter else None
+        for warning in warnings:
+            print(f"narrowpass eval: warning: {warning}", file=sys.stderr)
     dtype = scorer.cfg.verifier.dtype  # one dtype: the verifier's, for the expert too
     policy_cfg = {"expert": {**(plain.get("expert") or {}), "dtype": dtype},
                   "planner": plain["policy"].get("planner"),
@@ -79,6 +88,12 @@ def cmd_eval(overrides: Sequence[str]) -> None:
             loaded.model = loaded.model.merge_and_unload()  # W + s·BA once, not per token
         run_config["precision"] = report(loaded.device, model_dtype=loaded.dtype)
         announce(f"eval {label}", run_config["precision"])
+        from lmpolicy.adapter_card import precision_warning
+
+        mismatch = precision_warning(card, run_config["precision"]["model_dtype"], loaded.adapter,
+                                     "model.adapter")
+        if mismatch:
+            print(f"narrowpass eval: warning: {mismatch}", file=sys.stderr)
     (root / label).mkdir(parents=True, exist_ok=True)
     (root / label / "config.json").write_text(json.dumps(run_config, indent=1, default=str) + "\n")
     metrics = evaluate(policy, scenes, root / label, scorer, settings,

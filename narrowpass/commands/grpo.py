@@ -19,6 +19,20 @@ from geomjax.errors import UsageError, UserError
 from narrowpass.compose import compose_command
 
 
+def _with_adapter_card(cfg: Any, overrides: Sequence[str]) -> dict:
+    """The config with the SFT adapter's recorded prompt and base (where the command line
+    does not set them); a warning for each recorded setting the run overrides."""
+    from omegaconf import DictConfig, OmegaConf
+
+    from lmpolicy.adapter_card import apply_card
+
+    plain = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    plain, warnings = apply_card(plain, overrides, plain.get("adapter"), "adapter")
+    for warning in warnings:
+        print(f"narrowpass grpo: warning: {warning}", file=sys.stderr)
+    return plain
+
+
 def _train(cfg: Any) -> Any:
     from trainer.grpo import train
 
@@ -32,7 +46,7 @@ def _train(cfg: Any) -> Any:
 
 def cmd_grpo(overrides: Sequence[str]) -> None:
     """One GRPO run: data=FILE.jsonl adapter=DIR out=DIR [grpo=cpu|gpu, grpo.*, rollout.*, ...]."""
-    result = _train(compose_command("grpo_cmd", overrides))
+    result = _train(_with_adapter_card(compose_command("grpo_cmd", overrides), overrides))
     s = result.summary
     if result.finished:
         print(f"grpo: {result.step} steps (adapter version {result.version}) -> {result.adapter}; "
@@ -69,7 +83,7 @@ def grpo_job(cfg: Any) -> float:
         missing = sorted(OmegaConf.missing_keys(cfg))
         if missing:
             raise UsageError(f"missing required setting(s): {', '.join(f'{k}=...' for k in missing)}")
-        plain = OmegaConf.to_container(cfg, resolve=True)
+        plain = _with_adapter_card(cfg, [str(o) for o in HydraConfig.get().overrides.task])
         plain["out"] = str(run_dir)
         try:
             configure(plain)

@@ -7,7 +7,8 @@ verdicts:
 * Parse %: answers that parsed (text policies); for planners and waypoint policies, the
   share of scenes for which they returned a plan at all (a planner out of time returns
   none); a parse failure scores reward 0 (docs/scoring.md).
-* Success %: verdict feasible.
+* Success %: verdict feasible, with its Wilson 95% interval (``success_ci95``, percent): on
+  20 or 100 scenes a rate is a coarse estimate, and the interval says how coarse.
 * C1..C4 %: the first violation of the verdict is out_of_workspace / collision /
   swept_collision / step_size, as a share of *all* scenes of the group (so Success +
   C1..C4 + the unparsed share is 100).
@@ -35,6 +36,22 @@ VIOLATION_COLUMNS = dict(zip(VIOLATION_NAMES, ("c1_pct", "c2_pct", "c3_pct", "c4
 
 def _pct(k: int, n: int) -> float | None:
     return None if n == 0 else 100.0 * k / n
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float] | None:
+    """The Wilson score interval of k successes in n trials, in percent (95% by default).
+
+    Chosen over the normal approximation because it stays inside [0, 100] and is not empty
+    at 0 or n successes, which is where small evaluation sets land.
+    """
+    if n == 0:
+        return None
+    p, z2 = k / n, z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    lo = 0.0 if k == 0 else max(0.0, centre - half)  # exactly 0 / 1 there, not float noise
+    hi = 1.0 if k == n else min(1.0, centre + half)
+    return (100.0 * lo, 100.0 * hi)
 
 
 def _attempt(record: Mapping, which: str) -> Mapping:
@@ -67,7 +84,9 @@ def group_metrics(records: Sequence[Mapping], which: str = "first") -> dict:
             seconds.append(float(rec["seconds"]))
     mean = sum(rewards) / n if n else None
     std = math.sqrt(sum((r - mean) ** 2 for r in rewards) / n) if n else None
+    interval = wilson_interval(success, n)
     out = {"n": n, "parse_pct": _pct(parsed, n), "success_pct": _pct(success, n),
+           "success_ci95": None if interval is None else list(interval),
            **{k: _pct(v, n) for k, v in counts.items()},
            "reward_mean": mean, "reward_std": std,
            "seconds_per_scene": sum(seconds) / len(seconds) if seconds else None}
@@ -124,9 +143,13 @@ def table_row(policy: str, metrics: Mapping, suffix: str = "") -> str:
         value = g(main, key)
         return _fmt(value) + (mark if value is not None else "")
 
-    return (f"| {policy} | {n_id}/{n_ood} | {cell('parse_pct')} | {cell('success_pct')} "
+    def success(entry):
+        value, interval = g(entry, "success_pct"), g(entry, "success_ci95")
+        return _fmt(value) + ("" if interval is None else f" [{interval[0]:.1f}, {interval[1]:.1f}]")
+
+    return (f"| {policy} | {n_id}/{n_ood} | {cell('parse_pct')} | {success(main)}{mark} "
             f"| {cell('c1_pct')} | {cell('c2_pct')} | {cell('c3_pct')} "
-            f"| {cell('c4_pct')} | {_fmt(g(ood, 'success_pct'))} | {reward} "
+            f"| {cell('c4_pct')} | {success(ood)} | {reward} "
             f"| {_fmt(every.get('seconds_per_scene'), 3)} |")
 
 
@@ -142,6 +165,7 @@ def markdown_table(rows: Mapping[str, Mapping]) -> str:
     lines.append("Columns Parse..C4 are over the ID scenes (with no ID scene, over all scenes, "
                  "marked `(all N)` in the cell); OOD "
                  "Success over the OOD scenes; reward (mean ± std) and time over all scenes. "
+                 "Success [a, b]: the Wilson 95% interval. "
                  "For planners Parse % is the share of scenes they returned a plan for. "
                  f"Splits present: {', '.join(sorted(groups))}.")
     return "\n".join(lines) + "\n"

@@ -5,8 +5,10 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from narrowpass.eval.metrics import compute_metrics, group_metrics, markdown_table
+from narrowpass.eval.metrics import compute_metrics, group_metrics, markdown_table, wilson_interval
 
 
 def verdict(violation=None, reward=None):
@@ -56,7 +58,8 @@ def test_metrics_grouped_by_split_and_ood_column():
     row = next(line for line in table.splitlines() if line.startswith("| p "))
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[1] == "2/3"  # scenes per split
-    assert cells[3] == "50.0" and cells[8] == "66.7"  # ID success, OOD success
+    # ID success and OOD success, each with its Wilson 95% interval (2 and 3 scenes: wide)
+    assert cells[3] == "50.0 [9.5, 90.5]" and cells[8] == "66.7 [20.8, 93.9]"
 
 
 def test_retries_reported_apart_from_single_shot():
@@ -85,12 +88,32 @@ def test_ood_only_file_counts_zero_id_and_marks_fallback_cells():
     row = next(line for line in markdown_table({"p": m}).splitlines() if line.startswith("| p "))
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[1] == "0/20"
-    assert cells[2] == "100.0 (all 20)" and cells[3] == "25.0 (all 20)"
+    assert cells[2] == "100.0 (all 20)" and cells[3] == "25.0 [11.2, 46.9] (all 20)"
     assert cells[5] == "75.0 (all 20)"  # C2 over all scenes
-    assert cells[8] == "25.0"  # the OOD column is over the OOD scenes: no mark
+    assert cells[8] == "25.0 [11.2, 46.9]"  # the OOD column is over the OOD scenes: no mark
 
 
 def test_id_cells_carry_no_fallback_mark():
     m = compute_metrics([rec("id", verdict()), rec("ood", verdict())])
     row = next(line for line in markdown_table({"p": m}).splitlines() if line.startswith("| p "))
     assert "(all" not in row
+
+
+@given(n=st.integers(1, 500), data=st.data())
+@settings(max_examples=200, deadline=None)
+def test_wilson_interval_matches_scipy(n, data):
+    """The interval against scipy's Wilson interval; it always holds the observed rate."""
+    from scipy.stats import binomtest
+
+    k = data.draw(st.integers(0, n))
+    lo, hi = wilson_interval(k, n)
+    ref = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    assert lo == pytest.approx(100 * ref.low, abs=1e-9) and hi == pytest.approx(100 * ref.high, abs=1e-9)
+    assert lo <= 100 * k / n <= hi and 0 <= lo and hi <= 100
+
+
+def test_wilson_interval_in_the_metrics():
+    m = group_metrics([rec("id", verdict()) for _ in range(3)] + [rec("id", verdict("collision"))])
+    assert m["success_ci95"] == pytest.approx(list(wilson_interval(3, 4)))
+    assert wilson_interval(0, 0) is None and group_metrics([])["success_ci95"] is None
+    assert wilson_interval(0, 20)[0] == 0.0 and wilson_interval(20, 20)[1] == 100.0

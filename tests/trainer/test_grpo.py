@@ -204,6 +204,12 @@ def test_the_loop_raises_a_toy_reward_and_the_adapter_loads_in_eval(files, tmp_p
     assert len(rewards) == 6 and sum(rewards[-2:]) / 2 > 2 * rewards[0], rewards
     assert (tmp_path / "toy" / "log.csv").read_text().count("\n") == 7 and any((tmp_path / "toy" / "tb").iterdir())
     assert result.summary["reward"] == pytest.approx(sum(rewards) / 6)  # summary_steps 10 > 6 steps
+    # the adapter's card: the run's prompt and base, for eval to reuse (lmpolicy/adapter_card.py)
+    from lmpolicy.adapter_card import read_card
+
+    card = read_card(result.adapter)
+    assert card["trained_by"] == "grpo" and card["prompt"]["template"] == files["template"]
+    assert card["model"]["source"] == "tiny" and card["precision"]["model_dtype"] == "float32"
     # what `narrowpass eval policy=llm model.adapter=OUT/adapter` loads is the trained policy
     from trainer.grpo_batch import collate_rows, completion_logprobs
 

@@ -259,7 +259,10 @@ def test_notes_from_planted_answers(files, tiny, monkeypatch):
     assert out.notes[1] in prompts.render(demos[1].scene, out.notes[1])
 
 
-def test_adapter_loads_in_eval_and_changes_answers(files, tmp_path):
+def test_adapter_loads_in_eval_and_changes_answers(files, tmp_path, capsys):
+    """...and eval scores it with the prompt it was trained with (its card) unless told
+    otherwise, with a warning for what the run overrides."""
+    from lmpolicy.adapter_card import read_card
     from narrowpass.commands.eval import cmd_eval
 
     result = train(sft_cfg(files, tmp_path / "run", "sft.epochs=3", "sft.lr=0.05"))
@@ -275,6 +278,22 @@ def test_adapter_loads_in_eval_and_changes_answers(files, tmp_path):
               f"scenes={files['data']}", f"out={tmp_path / 'eval'}", "generation.max_new_tokens=24"])
     lines = (tmp_path / "eval" / "llm+adapter" / "scenes.jsonl").read_text().splitlines()
     assert len(lines) == 4
+    card = read_card(result.adapter)
+    assert card["trained_by"] == "sft" and card["prompt"]["template"] == files["template"]
+    assert card["model"]["source"] == "tiny" and card["precision"]["base_dtype"] == "float32"
+    assert "warning" not in capsys.readouterr().err
+    # no prompt and no model on the command line: the card's (the same answers as above)
+    cmd_eval(["policy=llm", f"model.adapter={result.adapter}", f"scenes={files['data']}",
+              f"out={tmp_path / 'card'}", "generation.max_new_tokens=24"])
+    def answers(folder):
+        return [json.loads(line)["answer"] for line in (folder / "llm+adapter" / "scenes.jsonl").read_text().splitlines()]
+
+    assert answers(tmp_path / "card") == answers(tmp_path / "eval")
+    assert "warning" not in capsys.readouterr().err
+    cmd_eval(["policy=llm", "model=tiny", f"model.adapter={result.adapter}", "prompt=compact",
+              f"scenes={files['data']}", f"out={tmp_path / 'other'}", "generation.max_new_tokens=4"])
+    err = capsys.readouterr().err
+    assert "warning: model.adapter=" in err and "was trained with prompt settings" in err
 
 
 def _scene_obj(files):
