@@ -54,6 +54,23 @@ def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float
     return (100.0 * lo, 100.0 * hi)
 
 
+def pass_at_k(n: int, c: int, k: int) -> float:
+    """The unbiased pass@k of one scene from n samples of which c succeed: the chance that k
+    of the n, drawn without replacement, hold at least one success (1 - C(n-c, k) / C(n, k)).
+
+    Estimated from n >= k samples rather than from k alone, so pass@1 and pass@16 of the same
+    16 samples are comparable; computed as a product, never with large binomials.
+    """
+    if not 0 <= c <= n or not 1 <= k <= n:
+        raise ValueError(f"pass@k needs 0 <= c <= n and 1 <= k <= n (n={n}, c={c}, k={k})")
+    if n - c < k:
+        return 1.0
+    miss = 1.0
+    for i in range(n - c + 1, n + 1):
+        miss *= 1.0 - k / i
+    return 1.0 - miss
+
+
 def _attempt(record: Mapping, which: str) -> Mapping:
     attempts = record.get("attempts") or [record]
     return attempts[0] if which == "first" else attempts[-1]

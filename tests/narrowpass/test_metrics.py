@@ -8,7 +8,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from narrowpass.eval.metrics import compute_metrics, group_metrics, markdown_table, wilson_interval
+from narrowpass.eval.metrics import (
+    compute_metrics,
+    group_metrics,
+    markdown_table,
+    pass_at_k,
+    wilson_interval,
+)
 
 
 def verdict(violation=None, reward=None):
@@ -117,3 +123,25 @@ def test_wilson_interval_in_the_metrics():
     assert m["success_ci95"] == pytest.approx(list(wilson_interval(3, 4)))
     assert wilson_interval(0, 0) is None and group_metrics([])["success_ci95"] is None
     assert wilson_interval(0, 20)[0] == 0.0 and wilson_interval(20, 20)[1] == 100.0
+
+
+@given(n=st.integers(1, 12), data=st.data())
+@settings(max_examples=200, deadline=None)
+def test_pass_at_k_is_the_share_of_k_subsets_with_a_success(n, data):
+    """Against its definition: every k-subset of the n samples, counted."""
+    from itertools import combinations
+
+    c = data.draw(st.integers(0, n))
+    k = data.draw(st.integers(1, n))
+    outcomes = [True] * c + [False] * (n - c)
+    subsets = list(combinations(range(n), k))
+    exact = sum(any(outcomes[i] for i in sub) for sub in subsets) / len(subsets)
+    assert pass_at_k(n, c, k) == pytest.approx(exact, abs=1e-12)
+
+
+def test_pass_at_k_edges_and_bad_input():
+    assert pass_at_k(16, 0, 16) == 0.0 and pass_at_k(16, 1, 16) == 1.0
+    assert pass_at_k(16, 4, 1) == pytest.approx(0.25)
+    for bad in ((4, 5, 1), (4, 1, 0), (4, 1, 5)):
+        with pytest.raises(ValueError, match="pass@k needs"):
+            pass_at_k(*bad)
