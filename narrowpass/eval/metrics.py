@@ -13,6 +13,12 @@ verdicts:
   swept_collision / step_size, as a share of *all* scenes of the group (so Success +
   C1..C4 + the unparsed share is 100).
 * OOD Success %: Success % of the scenes whose ``split`` label is ``ood``.
+* Openings passed % (``opening_pass_pct``, metrics.json only): of all the openings of the
+  group's scenes, the share a plan got through before its first failure (K answer rows
+  per opening; a plan failing on the way to row i reached rows 1..i-1, so it passed
+  (i - 1) // K openings; a feasible plan passed them all; an unparsed answer none). Only
+  plans of K rows per opening count (a planner's own waypoints name no opening). A policy
+  that fails every scene can still move this, which is why it is the number to move first.
 * Reward: mean and (population) standard deviation over the scenes, 0 for no plan.
 * Wall time per scene: the harness's wall clock per scene (policy + parse + densify +
   verify), mean.
@@ -71,6 +77,20 @@ def pass_at_k(n: int, c: int, k: int) -> float:
     return 1.0 - miss
 
 
+def openings_passed(verdict: Mapping | None, n_openings: int, per_opening: int) -> int | None:
+    """Openings a waypoint plan got through before its first failure (docs/densifier.md:
+    ``first_fail_waypoint`` i means rows 1..i-1 were reached); None for a plan of dense
+    states, which names no waypoint."""
+    if verdict is None:
+        return 0
+    if verdict.get("feasible"):
+        return n_openings
+    fail = verdict.get("first_fail_waypoint")
+    if fail is None:
+        return None
+    return min(n_openings, max(0, int(fail) - 1) // max(1, per_opening))
+
+
 def _attempt(record: Mapping, which: str) -> Mapping:
     attempts = record.get("attempts") or [record]
     return attempts[0] if which == "first" else attempts[-1]
@@ -82,9 +102,18 @@ def group_metrics(records: Sequence[Mapping], which: str = "first") -> dict:
     parsed = success = 0
     counts = dict.fromkeys(VIOLATION_COLUMNS.values(), 0)
     rewards, seconds = [], []
+    passed = openings = 0
     for rec in records:
         att = _attempt(rec, which)
         verdict = att.get("verdict")
+        scene = rec.get("scene") or {}
+        n_open, per = len(scene.get("openings") or []), int(scene.get("waypoints_per_opening", 1))
+        rows = att.get("waypoints", rec.get("waypoints"))
+        # Only plans in the answer's shape (K rows per opening) say which opening a row is for.
+        if n_open and (verdict is None or (rows is not None and len(rows) == n_open * per)):
+            got = openings_passed(verdict, n_open, per)
+            if got is not None:
+                passed, openings = passed + got, openings + len(scene["openings"])
         if att.get("parse_ok") and verdict is not None:
             parsed += 1
         if verdict is not None and verdict.get("feasible"):
@@ -105,6 +134,7 @@ def group_metrics(records: Sequence[Mapping], which: str = "first") -> dict:
     out = {"n": n, "parse_pct": _pct(parsed, n), "success_pct": _pct(success, n),
            "success_ci95": None if interval is None else list(interval),
            **{k: _pct(v, n) for k, v in counts.items()},
+           "opening_pass_pct": _pct(passed, openings),
            "reward_mean": mean, "reward_std": std,
            "seconds_per_scene": sum(seconds) / len(seconds) if seconds else None}
     return out

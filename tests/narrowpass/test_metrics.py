@@ -12,6 +12,7 @@ from narrowpass.eval.metrics import (
     compute_metrics,
     group_metrics,
     markdown_table,
+    openings_passed,
     pass_at_k,
     wilson_interval,
 )
@@ -145,3 +146,21 @@ def test_pass_at_k_edges_and_bad_input():
     for bad in ((4, 5, 1), (4, 1, 0), (4, 1, 5)):
         with pytest.raises(ValueError, match="pass@k needs"):
             pass_at_k(*bad)
+
+
+def test_openings_passed_counts_the_rows_reached_before_the_first_failure():
+    """K = 2 rows per opening, 3 openings: P = [start, r1..r6, goal]."""
+    def failed(at):
+        return {"feasible": False, "violation": "collision", "first_fail_waypoint": at, "reward": 0.5}
+
+    assert [openings_passed(failed(i), 3, 2) for i in range(8)] == [0, 0, 0, 1, 1, 2, 2, 3]
+    assert openings_passed({"feasible": True}, 3, 2) == 3 and openings_passed(None, 3, 2) == 0
+    assert openings_passed({"feasible": False, "violation": "collision"}, 3, 2) is None  # dense states
+    scene = {"openings": [{}, {}], "waypoints_per_opening": 1}
+    rows = [[0.0, 0.0, 0.0]] * 2  # K x openings answer rows
+    records = [{**rec("id", failed(2)), "scene": scene, "waypoints": rows},
+               {**rec("id", None, parse_ok=False), "scene": scene, "waypoints": None},
+               {**rec("id", verdict()), "scene": scene, "waypoints": rows},
+               {**rec("id", failed(2)), "scene": scene, "waypoints": rows * 3}]  # a planner's own rows: not counted
+    assert group_metrics(records)["opening_pass_pct"] == pytest.approx(100 * (1 + 0 + 2) / 6)
+    assert group_metrics([rec("id", verdict())])["opening_pass_pct"] is None  # no scene in the record
