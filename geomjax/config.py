@@ -137,6 +137,19 @@ def _default(f: Field) -> Any:
     return "???"  # required: Hydra's missing value
 
 
+def plain_config(cfg: Any) -> Any:
+    """A composed config (an OmegaConf DictConfig / ListConfig) as plain dicts and lists,
+    resolved; anything else as it is. The one conversion of every layer: plain containers
+    pickle, compare and go to JSON, where OmegaConf nodes do not all behave the same."""
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+    except ImportError:  # pragma: no cover - omegaconf ships with hydra
+        return cfg
+    if isinstance(cfg, (DictConfig, ListConfig)):
+        return OmegaConf.to_container(cfg, resolve=True)
+    return cfg
+
+
 def _plain(value: Any) -> Any:
     """A default as YAML writes it: tuples as lists, mappings as dicts."""
     if isinstance(value, (tuple, list)):

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from geomjax.config import plain_config
 from geomjax.densify import DenseTrajectory, DensifyConfig
 from geomjax.kernels import KernelConfig
 from geomjax.scene import Scene
@@ -106,9 +107,7 @@ class ScoringConfig:
     def from_cfg(cls, cfg: Mapping, tolerant_parse: bool | None = None) -> ScoringConfig:
         """From a composed command config holding ``verifier``, ``reward`` and ``densify``
         groups (each optional: defaults otherwise)."""
-        from omegaconf import DictConfig, OmegaConf
-
-        plain = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+        plain = dict(plain_config(cfg))
         verifier = VerifierConfig.from_cfg(plain.get("verifier"))
         from dataclasses import asdict
 

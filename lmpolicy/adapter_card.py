@@ -65,14 +65,16 @@ def _differences(recorded: Mapping[str, Any], used: Mapping[str, Any]) -> list[s
 
 
 def apply_card(cfg: Mapping[str, Any], overrides: Sequence[str], adapter: str | Path | None,
-               setting: str) -> tuple[dict, list[str]]:
+               setting: str, record: Mapping[str, Any] | None = None) -> tuple[dict, list[str]]:
     """``cfg`` (plain) with the adapter's recorded prompt and model where the command line
     does not set them, and one warning per recorded setting the run does not use.
 
-    ``setting`` names the adapter setting in the warnings (``model.adapter``, ``adapter``).
+    ``setting`` names the adapter setting in the warnings (``model.adapter``, ``adapter``);
+    ``record``: the card when the caller has read it already (else it is read here).
     """
     out = {**cfg}
-    record = read_card(adapter) if adapter else None
+    if record is None and adapter:
+        record = read_card(adapter)
     if record is None:
         return out, []
     warnings: list[str] = []

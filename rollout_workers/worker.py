@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from geomjax.config import check_fields
+from geomjax.config import check_fields, plain_config
 from geomjax.errors import UserError
 from geomjax.scene import Scene, parse_scene
 from geomjax.scoring import ScoringConfig
@@ -71,17 +71,6 @@ class RolloutConfigError(UserError):
 
 class WeightSyncError(RuntimeError):
     """The weights sent do not fit the worker's adapter (names or shapes differ)."""
-
-
-def _plain(value: Any) -> Any:
-    """A Hydra DictConfig/ListConfig as plain dicts/lists (picklable, comparable)."""
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-    except ImportError:  # pragma: no cover - omegaconf ships with hydra
-        return value
-    if isinstance(value, (DictConfig, ListConfig)):
-        return OmegaConf.to_container(value, resolve=True)
-    return value
 
 
 @dataclass(frozen=True)
@@ -134,9 +123,9 @@ class WorkerSpec:
     engine: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "model", dict(_plain(self.model) or {}))
-        object.__setattr__(self, "lora", dict(_plain(self.lora) or {}))
-        object.__setattr__(self, "engine", dict(_plain(self.engine) or {}))
+        object.__setattr__(self, "model", dict(plain_config(self.model) or {}))
+        object.__setattr__(self, "lora", dict(plain_config(self.lora) or {}))
+        object.__setattr__(self, "engine", dict(plain_config(self.engine) or {}))
         checks = [
             (self.temperature > 0 and math.isfinite(self.temperature), "temperature", "must be > 0"),
             (0 < self.top_p <= 1, "top_p", "must be in (0, 1]"),

@@ -30,6 +30,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from geomjax.config import plain_config
 from trainer import checkpoint as ckpt
 from trainer.train_log import TrainLog
 
@@ -37,9 +38,7 @@ from trainer.train_log import TrainLog
 def plain(cfg: Any) -> dict:
     """A composed config as plain dicts and lists, resolved: the trainers read it with ``get``
     and write it to ``config.json``, neither of which an OmegaConf node does the same way."""
-    from omegaconf import DictConfig, OmegaConf
-
-    return OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    return dict(plain_config(cfg))
 
 
 def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:

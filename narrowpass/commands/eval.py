@@ -64,8 +64,8 @@ def cmd_eval(overrides: Sequence[str]) -> None:
         from lmpolicy.adapter_card import apply_card, read_card
 
         adapter = (plain.get("model") or {}).get("adapter")
-        plain, warnings = apply_card(plain, overrides, adapter, "model.adapter")
         card = read_card(adapter) if adapter else None
+        plain, warnings = apply_card(plain, overrides, adapter, "model.adapter", card)
         for warning in warnings:
             print(f"narrowpass eval: warning: {warning}", file=sys.stderr)
     dtype = scorer.cfg.verifier.dtype  # one dtype: the verifier's, for the expert too

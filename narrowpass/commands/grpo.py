@@ -22,11 +22,10 @@ from narrowpass.compose import compose_command
 def _with_adapter_card(cfg: Any, overrides: Sequence[str]) -> dict:
     """The config with the SFT adapter's recorded prompt and base (where the command line
     does not set them); a warning for each recorded setting the run overrides."""
-    from omegaconf import DictConfig, OmegaConf
-
+    from geomjax.config import plain_config
     from lmpolicy.adapter_card import apply_card
 
-    plain = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    plain = dict(plain_config(cfg))
     plain, warnings = apply_card(plain, overrides, plain.get("adapter"), "adapter")
     for warning in warnings:
         print(f"narrowpass grpo: warning: {warning}", file=sys.stderr)
