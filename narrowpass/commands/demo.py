@@ -25,33 +25,13 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from geomjax.errors import UsageError
-
-
-def _run(argv: list[str]) -> None:
-    from narrowpass.cli import main
-
-    print(f"\n$ narrowpass {' '.join(argv)}", flush=True)
-    if main(argv) != 0:
-        raise UsageError(f"demo step failed: narrowpass {' '.join(argv)}")
-
-
-@dataclass
-class Stage:
-    """One step of the demo: real ``narrowpass`` command lines and Python steps, in order."""
-
-    name: str
-    steps: list[list[str] | Callable[[], None]] = field(default_factory=list)
-
-    @property
-    def commands(self) -> list[list[str]]:
-        return [s for s in self.steps if isinstance(s, list)]
-
+from narrowpass.commands.stages import Stage
+from narrowpass.commands.stages import clock as _clock
+from narrowpass.commands.stages import run_in_process as _run
 
 # The demo's data as `narrowpass demos` makes it with the default seeds (n_train=60,
 # n_eval_id=20, n_eval_ood=10), shipped in the config tree (package data): certifying 90
@@ -287,7 +267,3 @@ def cmd_demo(overrides) -> Path:
     print(f"demo: total {_clock(total)} (timings in {out / 'timings.json'})")
     return table
 
-
-def _clock(seconds: float) -> str:
-    minutes, secs = divmod(int(round(seconds)), 60)
-    return f"{minutes}m{secs:02d}s"

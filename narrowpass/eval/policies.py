@@ -157,6 +157,29 @@ class ExpertPolicy:
         return outs
 
 
+class CertificatePolicy:
+    """The expert's certified plan stored with each scene (``narrowpass demos`` writes it):
+    what ``policy=expert`` computes, deterministically, read instead of re-planned (~5 s a
+    scene on 2 cores). Its seconds are the reading's, not the planning's."""
+
+    name, kind = "certificate", "waypoints"
+
+    def __init__(self, cfg: Mapping | None = None, **_: Any):
+        pass
+
+    def answer(self, scenes, notes):
+        outs = []
+        for scene in scenes:
+            cert = scene.certificate or {}
+            if cert.get("waypoints"):
+                outs.append(PolicyOutput(waypoints=np.asarray(cert["waypoints"], dtype=np.float64),
+                                         plan_seconds=0.0))
+            else:
+                outs.append(PolicyOutput(reason="certificate: the scene carries none "
+                                                "(scenes from `narrowpass demos` do)"))
+        return outs
+
+
 class AStarFullPolicy:
     """Whole-scene SE(2) A* on the densifier's lattice, returned as dense states.
 
@@ -266,7 +289,7 @@ class LLMPolicy:
                 for g in groups]
 
 
-POLICIES = ("llm", "expert", "straight", "prm_subgoal", "astar_full", "rrtconnect",
+POLICIES = ("llm", "expert", "straight", "certificate", "prm_subgoal", "astar_full", "rrtconnect",
             "opening_centres", "opening_best_heading")
 
 
@@ -279,6 +302,8 @@ def make_policy(name: str, cfg: Mapping, *, densifier=None, loaded=None,
         return ExpertPolicy(cfg, densifier=densifier)
     if name == "straight":
         return StraightPolicy(cfg)
+    if name == "certificate":
+        return CertificatePolicy(cfg)
     if name == "astar_full":
         return AStarFullPolicy(cfg, densifier=densifier)
     if name in ("prm_subgoal", "rrtconnect"):

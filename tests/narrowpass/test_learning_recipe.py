@@ -1,0 +1,314 @@
+"""The learning recipe (``narrowpass pipeline``): its stages, resuming, the adapter exports
+and the report. One tiny end-to-end run (tiny model, shipped data slices, in-process steps)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from support import save_random_b_adapter, tiny_model_cfg
+
+from geomjax.config import conf_path
+from geomjax.errors import UsageError
+from narrowpass.commands import pipeline as pipeline_mod
+from narrowpass.commands.stages import Stage, StageLog, run_stages
+from narrowpass.compose import compose
+from narrowpass.eval.learning import build_report, curve_points, targets
+from narrowpass.eval.metrics import compute_metrics
+
+SHIPPED = conf_path("demo_data")
+
+
+def make_data(out: Path, n_train=4, n_val=2, n_id=2, n_ood=2) -> None:
+    """The recipe's three data sets from the shipped demo data, with manifests that say what
+    ``narrowpass demos`` would have been asked (so the data stage keeps them)."""
+    def lines(name, start, stop):
+        return "".join((SHIPPED / name).read_text().splitlines(keepends=True)[start:stop])
+
+    sets = {"train": ({"train.jsonl": lines("demo_train.jsonl", 0, n_train)},
+                      {"train": n_train, "eval_id": 0, "eval_ood": 0}, {"train": 1000}),
+            "val": ({"eval_id.jsonl": lines("demo_eval_id.jsonl", 10, 10 + n_val)},
+                    {"train": 0, "eval_id": n_val, "eval_ood": 0}, {"eval_id": 4000}),
+            "eval": ({"eval_id.jsonl": lines("demo_eval_id.jsonl", 0, n_id),
+                      "eval_ood.jsonl": lines("demo_eval_ood.jsonl", 0, n_ood)},
+                     {"train": 0, "eval_id": n_id, "eval_ood": n_ood}, {"eval_id": 2000, "eval_ood": 3000})}
+    for name, (files, counts, seeds) in sets.items():
+        folder = out / "data" / name
+        folder.mkdir(parents=True, exist_ok=True)
+        for file, text in files.items():
+            (folder / file).write_text(text)
+        (folder / "manifest.json").write_text(json.dumps({"counts": counts, "seeds": seeds}))
+
+
+def small(out: Path, *extra: str):
+    return compose("pipeline_cmd", [f"out={out}", "n_train=4", "n_val=2", "n_eval_id=2", "n_eval_ood=2",
+                                    "llm_engine=hf", *extra])
+
+
+# ---- stages and resuming ------------------------------------------------------------------
+
+def test_finished_command_lines_are_skipped_and_python_steps_rerun(tmp_path):
+    ran, called = [], []
+    stages = [Stage("a", [["x", "1"], lambda: called.append(1), ["x", "2"]]), Stage("b", [["y"]])]
+    log = StageLog(tmp_path / "stages.json")
+    run_stages(stages, log, ran.append, job="t")
+    assert ran == [["x", "1"], ["x", "2"], ["y"]] and called == [1]
+    ran.clear()
+    run_stages(stages, StageLog(tmp_path / "stages.json"), ran.append, job="t")
+    assert ran == [] and called == [1, 1]
+    # a changed command line is a new step: it runs
+    stages[1].steps[0] = ["y", "changed"]
+    run_stages(stages, StageLog(tmp_path / "stages.json"), ran.append, job="t")
+    assert ran == [["y", "changed"]]
+
+
+def test_a_kill_midway_keeps_the_finished_steps(tmp_path):
+    ran = []
+
+    def runner(argv):
+        if argv == ["boom"]:
+            raise KeyboardInterrupt
+        ran.append(argv)
+
+    stages = [Stage("a", [["one"], ["boom"], ["three"]])]
+    with pytest.raises(KeyboardInterrupt):
+        run_stages(stages, StageLog(tmp_path / "s.json"), runner, job="t")
+    record = json.loads((tmp_path / "s.json").read_text())
+    assert list(record["steps"]) == ["a#0"] and record["stages"]["a"]["finished"] is False
+    stages[0].steps[1] = ["two"]  # the step works now: the rest continues, "one" is not rerun
+    run_stages(stages, StageLog(tmp_path / "s.json"), runner, job="t")
+    assert ran == [["one"], ["two"], ["three"]]
+    assert json.loads((tmp_path / "s.json").read_text())["stages"]["a"]["finished"] is True
+
+
+def test_a_broken_stage_record_is_a_clear_error(tmp_path):
+    (tmp_path / "s.json").write_text("{not json")
+    with pytest.raises(UsageError, match="s.json: not JSON"):
+        StageLog(tmp_path / "s.json")
+    (tmp_path / "s.json").write_text("[]")
+    with pytest.raises(UsageError, match="not a stage record"):
+        StageLog(tmp_path / "s.json")
+
+
+def test_stages_say_the_recipe(tmp_path):
+    make_data(tmp_path)
+    stages, adapters = pipeline_mod.pipeline_stages(small(tmp_path, "grpo_steps=10", "grpo_eval_every=4"))
+    names = [s.name for s in stages]
+    assert names == ["data", "planners and heuristics", "base model", "LoRA SFT", "failure-driven SFT",
+                     "GRPO", "pass@k"]
+    assert stages[0].commands == []  # every set's manifest matches: nothing to build
+    assert list(adapters) == ["sft", "fd-sft", "grpo"]
+    commands = [c for s in stages for c in s.commands]
+    models = [c for c in commands if c[0] in ("sft", "grpo") or "policy=llm" in c]
+    assert models and all("prompt=compact" in c for c in models)  # one prompt for every model step
+    assert all("resume=true" in c for c in commands if c[0] in ("sft", "grpo"))
+    fd = next(c for c in commands if c[0] == "sft" and "sft.failure_notes=true" in c)
+    assert f"sft.branch_from={tmp_path / 'runs' / 'sft'}" in fd and "sft.branch_epoch=2" in fd
+    grpo = next(c for c in commands if c[0] == "grpo")
+    assert f"adapter={tmp_path / 'runs' / 'fd-sft' / 'adapter'}" in grpo
+    assert "grpo.checkpoint_every=4" in grpo and "grpo.checkpoint_keep=3" in grpo
+    curve = [c for c in commands if any(a.startswith("eval.label=grpo@") for a in c)]
+    assert [next(a for a in c if a.startswith("eval.label=")) for c in curve] == ["eval.label=grpo@4",
+                                                                                  "eval.label=grpo@8"]
+    # rows on held-out and validation scenes, baselines included
+    held = [c for c in commands if f"scenes={tmp_path / 'data' / 'eval' / 'eval_all.jsonl'}" in c]
+    val = [c for c in commands if f"scenes={tmp_path / 'data' / 'val' / 'eval_id.jsonl'}" in c]
+    assert len(held) == len(val) == 5 + 4
+    # a set whose manifest differs is built again, with the recipe's seeds
+    (tmp_path / "data" / "val" / "manifest.json").unlink()
+    stages, _ = pipeline_mod.pipeline_stages(small(tmp_path))
+    assert stages[0].commands == [["demos", f"out={tmp_path / 'data' / 'val'}", "n_train=0", "n_eval_id=2",
+                                   "n_eval_ood=0", "seed_eval_id=4000", "jobs=2"]]
+
+
+def test_stage_options(tmp_path, monkeypatch):
+    make_data(tmp_path)
+    stages, adapters = pipeline_mod.pipeline_stages(small(tmp_path, "failure_driven=false", "base_row=false",
+                                                          "grpo_steps=0", "pass_at_k_n=0"))
+    assert [s.name for s in stages] == ["data", "planners and heuristics", "LoRA SFT"]
+    assert list(adapters) == ["sft"]
+    with pytest.raises(UsageError, match="fd_branch_epoch=4"):
+        pipeline_mod.pipeline_stages(small(tmp_path, "fd_branch_epoch=4"))
+    with pytest.raises(UsageError, match="must all differ"):
+        pipeline_mod.pipeline_stages(small(tmp_path, "seed_val=2000"))
+    with pytest.raises(UsageError, match="n_val=0"):
+        pipeline_mod.pipeline_stages(small(tmp_path, "n_val=0"))
+    with pytest.raises(UsageError, match="llm_engine=gguf"):
+        pipeline_mod.pipeline_stages(small(tmp_path, "llm_engine=gguf"))
+    monkeypatch.setattr("lmpolicy.engines.vllm_installed", lambda: False)
+    stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "llm_engine=vllm"))
+    rows = [c for s in stages for c in s.commands if "policy=llm" in c]
+    assert rows and all("engine=hf" in c for c in rows)
+
+
+def test_overlapping_sets_are_refused(tmp_path):
+    make_data(tmp_path)
+    val = tmp_path / "data" / "val" / "eval_id.jsonl"
+    val.write_text((tmp_path / "data" / "eval" / "eval_id.jsonl").read_text())
+    pipeline_mod._mix(tmp_path / "data" / "eval")
+    with pytest.raises(UsageError, match="is also in the"):
+        pipeline_mod._check_disjoint({"val": val, "held-out": tmp_path / "data" / "eval" / "eval_all.jsonl"})
+
+
+# ---- adapters from checkpoints, adapters in bf16 -------------------------------------------
+
+def _lora(folder: Path):
+    from peft import PeftModel
+
+    from lmpolicy.loading import load_model
+
+    model = PeftModel.from_pretrained(load_model(tiny_model_cfg()).model, str(folder))
+    return {k: v.detach().clone() for k, v in model.named_parameters() if "lora_" in k}
+
+
+def test_checkpoint_and_bf16_adapters_load_the_same_weights(tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    from trainer.adapter_export import checkpoint_adapter, convert_adapter
+
+    src = tmp_path / "sft"
+    save_random_b_adapter(tiny_model_cfg(), src)
+    (src / "narrowpass.json").write_text(json.dumps({"trained_by": "sft", "prompt": {"template": "x"}}))
+    saved = load_file(str(src / "adapter_model.safetensors"))
+    ckpt = tmp_path / "checkpoints" / "step-00000003"
+    ckpt.mkdir(parents=True)  # a checkpoint: peft's in-memory names, weights moved by "training"
+    moved = {k.replace(".lora_A.weight", ".lora_A.default.weight").replace(".lora_B.weight", ".lora_B.default.weight"):
+             v + 0.01 for k, v in saved.items()}
+    save_file(moved, str(ckpt / "trainable.safetensors"))
+    (ckpt / "state.json").write_text(json.dumps({"step": 3}))
+    out = checkpoint_adapter(ckpt, src, tmp_path / "step3")
+    card = json.loads((out / "narrowpass.json").read_text())
+    assert card["trained_by"] == "grpo" and card["prompt"] == {"template": "x"}
+    assert card["exported_from"]["step"] == 3
+    before, after = _lora(src), _lora(out)
+    assert before.keys() == after.keys()
+    assert all(torch.allclose(after[k], before[k] + 0.01) for k in before)
+    half = convert_adapter(out, tmp_path / "half", "bfloat16")
+    size = (half / "adapter_model.safetensors").stat().st_size
+    assert size < 0.6 * (out / "adapter_model.safetensors").stat().st_size
+    got = _lora(half)
+    assert all(got[k].dtype == after[k].dtype for k in after)  # cast to the model's dtype on load
+    assert all(torch.allclose(got[k], after[k].to(torch.bfloat16).float()) for k in after)
+    assert json.loads((half / "narrowpass.json").read_text())["weights_dtype"] == "bfloat16"
+    with pytest.raises(UsageError, match="not a training checkpoint"):
+        checkpoint_adapter(tmp_path, src, tmp_path / "x")
+    with pytest.raises(UsageError, match="not a LoRA adapter folder"):
+        convert_adapter(tmp_path, tmp_path / "y")
+    with pytest.raises(UsageError, match="dtype='int8'"):
+        convert_adapter(src, tmp_path / "z", "int8")
+
+
+# ---- the report -----------------------------------------------------------------------------
+
+def _records(label: str, successes: list[bool], split: str = "id", start: int = 0) -> list[dict]:
+    return [{"scene_id": f"{split}-{start + i}", "split": split, "label": label, "seconds": 1.0,
+             "attempts": [{"parse_ok": True, "verdict": {"feasible": ok, "reward": 1.0 if ok else 0.2,
+                                                          "violation": None if ok else "swept_collision"}}],
+             "verdict": {"feasible": ok, "reward": 1.0 if ok else 0.2,
+                         "violation": None if ok else "swept_collision"}}
+            for i, ok in enumerate(successes)]
+
+
+def _write_row(root: Path, label: str, records: list[dict]) -> None:
+    (root / label).mkdir(parents=True, exist_ok=True)
+    (root / label / "scenes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    (root / label / "metrics.json").write_text(json.dumps(compute_metrics(records)))
+
+
+def test_targets_count_a_gain_only_outside_the_intervals(tmp_path):
+    rows = {"sft": [True] * 5 + [False] * 95, "fd-sft": [True] * 8 + [False] * 92,
+            "grpo": [True] * 40 + [False] * 60, "opening_best_heading": [True] * 10 + [False] * 90}
+    for label, succ in rows.items():
+        _write_row(tmp_path / "eval", label, _records(label, succ))
+    from narrowpass.eval.learning import read_rows
+
+    got = targets(read_rows(tmp_path / "eval"))
+    assert got["rise_outside_intervals"] == {"sft -> fd-sft": False, "fd-sft -> grpo": True}
+    assert got["every_stage_rises"] is False and got["final"] == "grpo"
+    assert got["final_minus_opening_best_heading_points"] == pytest.approx(30.0)
+    assert got["beats_opening_best_heading_by_10"] is True and got["moonshot_30pct_id"] is True
+
+
+def test_the_curve_uses_the_same_scenes_and_waits_for_finished_points(tmp_path):
+    _write_row(tmp_path / "eval", "fd-sft", _records("fd-sft", [True, False, False, False])
+               + _records("fd-sft", [True], split="ood"))
+    _write_row(tmp_path / "curve", "grpo@5", _records("grpo@5", [True, True, False]))
+    _write_row(tmp_path / "curve", "grpo@10", _records("grpo@10", [True]))  # still running: no point
+    _write_row(tmp_path / "eval", "grpo", _records("grpo", [True, True, True, False]))
+    points = curve_points(tmp_path / "eval", tmp_path / "curve", [5, 10], 3, 15)
+    assert [(p["step"], p["n"], p["success_pct"]) for p in points] == [
+        (0, 3, pytest.approx(100 / 3)), (5, 3, pytest.approx(200 / 3)), (15, 3, 100.0)]
+    assert all(p["success_ci95"][0] <= p["success_pct"] <= p["success_ci95"][1] for p in points)
+
+
+def test_a_partial_report_says_what_is_missing(tmp_path):
+    _write_row(tmp_path / "eval", "straight", _records("straight", [False, False]))
+    (tmp_path / "stages.json").write_text(json.dumps({"steps": {}, "stages": {
+        "data": {"seconds": 10.0, "finished": True}, "planners and heuristics": {"seconds": 5.0,
+                                                                               "finished": False}}}))
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.to_container(small(tmp_path), resolve=True)
+    report = build_report(tmp_path, cfg, ["data", "planners and heuristics", "LoRA SFT"], [])
+    assert report["complete"] is False and report["seconds_total"] == 15.0
+    assert report["held_out"]["straight"]["id"]["success_pct"] == 0.0
+    assert report["grpo_steps"] == [] and report["pass_at_k"] == {}
+
+
+# ---- the certificate row ---------------------------------------------------------------------
+
+def test_certificate_policy_answers_the_stored_plan():
+    from geomjax.scene import parse_scene
+    from narrowpass.eval.policies import make_policy
+
+    record = json.loads((SHIPPED / "demo_eval_id.jsonl").read_text().splitlines()[0])
+    scene = parse_scene(record["scene"])
+    policy = make_policy("certificate", {})
+    (out,) = policy.answer([scene], [None])
+    np.testing.assert_allclose(out.waypoints, scene.certificate["waypoints"])
+    bare = scene.model_copy(update={"certificate": None})
+    (none,) = policy.answer([bare], [None])
+    assert none.waypoints is None and "carries none" in none.reason
+
+
+# ---- one tiny run, end to end, then again -----------------------------------------------------
+
+def test_tiny_recipe_runs_end_to_end_and_a_second_run_does_nothing(tmp_path, monkeypatch):
+    from narrowpass.commands.stages import run_in_process
+    from narrowpass.eval import pass_at_k
+
+    ran = []
+
+    def in_process(argv):  # the same command lines, without a process start-up each
+        ran.append(argv)
+        if argv[0] == "python":
+            assert pass_at_k.main(argv[3:]) == 0
+        else:
+            run_in_process(argv)
+
+    monkeypatch.setattr(pipeline_mod, "run_step", in_process)
+    make_data(tmp_path, n_train=2, n_val=1, n_id=1, n_ood=1)
+    args = [f"out={tmp_path}", "n_train=2", "n_val=1", "n_eval_id=1", "n_eval_ood=1", "llm_engine=hf",
+            "model_overrides=['model=tiny']", "planners=[certificate]", "base_row=false",
+            "sft_preset=default", "sft_epochs=1", "failure_driven=false",
+            "sft_overrides=['sft.batch_size=2','sft.progress=false']", "grpo_steps=2", "grpo_eval_every=1",
+            "grpo_overrides=['rollout.num_workers=0','grpo.group_size=2','grpo.prompts_per_step=1',"
+            "'grpo.max_new_tokens=8','grpo.progress=false']",
+            "pass_at_k_n=2", "pass_at_k_k=[1,2]", "pass_at_k_scenes=1", "curve_scenes=1", "figures=0",
+            f"report_copy={tmp_path / 'copy' / 'learning.json'}"]
+    pipeline_mod.cmd_pipeline(args)
+    report = json.loads((tmp_path / "learning.json").read_text())
+    assert report["complete"] is True
+    assert set(report["held_out"]) == {"sft", "grpo", "certificate"}
+    assert report["held_out"]["certificate"]["id"]["success_pct"] == 100.0
+    assert [p["step"] for p in report["grpo_held_out_curve"]] == [0, 1, 2]
+    assert [s["step"] for s in report["grpo_steps"]] == [1, 2]
+    assert set(report["pass_at_k"]) == {"sft", "grpo"}
+    assert (tmp_path / "learning.png").is_file() and "## Held-out" in (tmp_path / "table.md").read_text()
+    assert json.loads((tmp_path / "copy" / "learning.json").read_text()) == report
+    first = len(ran)
+    pipeline_mod.cmd_pipeline(args)
+    assert len(ran) == first  # everything finished: nothing runs again
