@@ -4,6 +4,7 @@
 # DIR/learning.png. Run it again after a kill: finished steps are skipped (DIR/stages.json), training
 # resumes from its newest checkpoint and evaluation scene by scene.
 out: runs/learning          # folder for everything: data/, runs/, eval/, eval-val/, eval-curve/, passk/, learning.json
+ship_to: null               # copy the best model row's adapter (chosen on the validation scenes) here in bf16 with a model card, e.g. models/narrowpass-smollm2-135m; kept when the one there does better on the same validation scenes
 report_copy: null           # also copy learning.json here (the recipe's published run: bench/results/learning.json)
 jobs: 2                     # worker processes for the expert (certifying the data)
 n_train: 320                # expert demonstrations (ID, seed_train): SFT and GRPO train on them

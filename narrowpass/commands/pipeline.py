@@ -275,6 +275,16 @@ def cmd_pipeline(overrides) -> Path:
             copy.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(path, copy)
 
+    if cfg.ship_to:
+        def ship_best() -> None:
+            from narrowpass.eval.ship import ship
+
+            report()
+            learning = json.loads((out / "learning.json").read_text())
+            command = "narrowpass pipeline " + " ".join(overrides)
+            ship(learning, adapters, Path(str(cfg.ship_to)), (out / "table.md").read_text(), command)
+
+        stages.append(Stage("ship", [ship_best]))
     seconds = run_stages(stages, log, run_step, job="pipeline", after_stage=report)
     report()
     print(f"\npipeline: this run {seconds / 60:.1f} min; report {out / 'learning.json'}, "

@@ -258,6 +258,32 @@ def test_a_partial_report_says_what_is_missing(tmp_path):
     assert report["grpo_steps"] == [] and report["pass_at_k"] == {}
 
 
+def test_a_shipped_adapter_is_replaced_only_by_a_better_one(tmp_path):
+    from narrowpass.eval.ship import best_row, ship
+
+    adapters = {}
+    for label in ("sft", "grpo"):
+        save_random_b_adapter(tiny_model_cfg(), tmp_path / label)
+        adapters[label] = tmp_path / label
+
+    def report(sft, grpo):
+        val = {label: {"n": 40, "success_pct": v, "reward_mean": 0.1, "success_ci95": [0, 1], "parse_pct": 100.0}
+               for label, v in (("sft", sft), ("grpo", grpo))}
+        return {"validation": {**val, "opening_best_heading": {"n": 40, "success_pct": 99.0, "reward_mean": 1.0}},
+                "held_out": {}, "config": {"n_val": 40, "seed_val": 4000}}
+
+    assert best_row(report(5.0, 10.0), adapters) == "grpo"  # heuristics are not candidates
+    dest = tmp_path / "models" / "np"
+    assert ship(report(5.0, 10.0), adapters, dest, "table", "cmd") == dest
+    assert json.loads((dest / "shipped.json").read_text())["row"] == "grpo"
+    assert ship(report(7.5, 2.5), adapters, dest, "table", "cmd") is None  # 7.5 < 10: kept
+    assert ship(report(12.5, 2.5), adapters, dest, "table", "cmd") == dest
+    assert json.loads((dest / "shipped.json").read_text())["row"] == "sft"
+    other = report(1.0, 0.0)
+    other["config"]["seed_val"] = 5000  # other validation scenes: not comparable, so it is written
+    assert ship(other, adapters, dest, "table", "cmd") == dest
+
+
 # ---- the certificate row ---------------------------------------------------------------------
 
 def test_certificate_policy_answers_the_stored_plan():
@@ -298,7 +324,7 @@ def test_tiny_recipe_runs_end_to_end_and_a_second_run_does_nothing(tmp_path, mon
             "grpo_overrides=['rollout.num_workers=0','grpo.group_size=2','grpo.prompts_per_step=1',"
             "'grpo.max_new_tokens=8','grpo.progress=false']",
             "pass_at_k_n=2", "pass_at_k_k=[1,2]", "pass_at_k_scenes=1", "curve_scenes=1", "figures=0",
-            f"report_copy={tmp_path / 'copy' / 'learning.json'}"]
+            f"report_copy={tmp_path / 'copy' / 'learning.json'}", f"ship_to={tmp_path / 'models' / 'np'}"]
     pipeline_mod.cmd_pipeline(args)
     report = json.loads((tmp_path / "learning.json").read_text())
     assert report["complete"] is True
@@ -309,6 +335,11 @@ def test_tiny_recipe_runs_end_to_end_and_a_second_run_does_nothing(tmp_path, mon
     assert set(report["pass_at_k"]) == {"sft", "grpo"}
     assert (tmp_path / "learning.png").is_file() and "## Held-out" in (tmp_path / "table.md").read_text()
     assert json.loads((tmp_path / "copy" / "learning.json").read_text()) == report
+    shipped = json.loads((tmp_path / "models" / "np" / "shipped.json").read_text())
+    assert shipped["row"] in ("sft", "grpo") and shipped["validation_scenes"] == {"n_val": 1, "seed_val": 4000}
+    assert "narrowpass eval policy=llm model.adapter=models/np" in (tmp_path / "models" / "np" / "README.md").read_text()
     first = len(ran)
+    written = (tmp_path / "models" / "np" / "shipped.json").stat().st_mtime_ns
     pipeline_mod.cmd_pipeline(args)
     assert len(ran) == first  # everything finished: nothing runs again
+    assert (tmp_path / "models" / "np" / "shipped.json").stat().st_mtime_ns == written  # as good: kept
