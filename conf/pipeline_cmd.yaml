@@ -33,8 +33,9 @@ grpo_preset: cpu            # grpo=<preset> (conf/grpo/)
 grpo_steps: 100             # GRPO steps from the last SFT adapter (0: no GRPO)
 grpo_eval_every: 25         # held-out ID success of the GRPO checkpoints every N steps (the learning curve)
 grpo_overrides: [grpo.lr=2.0e-5]  # more grpo.* / rollout.* settings (the preset's 1e-4 is for 3 steps)
-curve_scenes: 100           # held-out ID scenes of each curve point (the first N)
+curve_scenes: 50            # held-out ID scenes of each curve point (the first N; 50 keeps the curve's evaluations to ~5 min here)
 pass_at_k_n: 16             # samples per scene for pass@k (0: skip)
+pass_at_k_rows: [sft, grpo] # the model rows sampled for pass@k
 pass_at_k_k: [1, 4, 16]     # the k of pass@k
 pass_at_k_scenes: 25        # held-out ID scenes sampled for pass@k (the first N)
 pass_at_k_temperature: 1.0  # sampling temperature of pass@k

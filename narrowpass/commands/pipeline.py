@@ -11,7 +11,7 @@ would type, run as its own process):
    evaluated greedy on the held-out and the validation scenes;
 6. GRPO from the last SFT adapter, then held-out ID success of its checkpoints every
    ``grpo_eval_every`` steps (the learning curve), and the final adapter's rows;
-7. pass@k at temperature 1 of the SFT rows and GRPO (is there anything for GRPO to find?).
+7. pass@k at temperature 1 of the SFT and GRPO rows (``pass_at_k_rows``) (is there anything for GRPO to find?).
 
 After every stage ``DIR/learning.json``, ``DIR/table.md`` and ``DIR/learning.png`` are
 rewritten from what is on disk (:mod:`narrowpass.eval.learning`), so a run stopped midway
@@ -213,6 +213,8 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
         ks = [str(int(k)) for k in cfg.pass_at_k_k]
         passk = []
         for label, adapter in adapters.items():
+            if label not in cfg.pass_at_k_rows:
+                continue
             passk.append(["python", "-m", "narrowpass.eval.pass_at_k", "--adapter", str(adapter),
                           "--scenes", str(lay.held_out_id), "--n", str(int(cfg.pass_at_k_n)), "--k", *ks,
                           "--temperature", str(float(cfg.pass_at_k_temperature)),

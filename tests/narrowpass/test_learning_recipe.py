@@ -332,7 +332,7 @@ def test_tiny_recipe_runs_end_to_end_and_a_second_run_does_nothing(tmp_path, mon
     assert report["held_out"]["certificate"]["id"]["success_pct"] == 100.0
     assert [p["step"] for p in report["grpo_held_out_curve"]] == [0, 1, 2]
     assert [s["step"] for s in report["grpo_steps"]] == [1, 2]
-    assert set(report["pass_at_k"]) == {"sft", "grpo"}
+    assert set(report["pass_at_k"]) == {"sft", "grpo"}  # pass_at_k_rows
     assert (tmp_path / "learning.png").is_file() and "## Held-out" in (tmp_path / "table.md").read_text()
     assert json.loads((tmp_path / "copy" / "learning.json").read_text()) == report
     shipped = json.loads((tmp_path / "models" / "np" / "shipped.json").read_text())
