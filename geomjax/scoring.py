@@ -87,6 +87,32 @@ def _round(a: np.ndarray | None, decimals: int) -> list | None:
     return None if a is None else np.round(np.asarray(a, float), decimals).tolist()
 
 
+def openings_passed(verdict: Mapping | None, n_openings: int, per_opening: int) -> int | None:
+    """Openings a waypoint plan got through before its first failure (docs/densifier.md:
+    ``first_fail_waypoint`` i means rows 1..i-1 were reached); None for a plan of dense
+    states, which names no waypoint; 0 for no plan."""
+    if verdict is None:
+        return 0
+    if verdict.get("feasible"):
+        return n_openings
+    fail = verdict.get("first_fail_waypoint")
+    if fail is None:
+        return None
+    return min(n_openings, max(0, int(fail) - 1) // max(1, per_opening))
+
+
+def progress_reward(reward: float, verdict: Mapping | None, n_openings: int, per_opening: int,
+                    weight: float) -> float:
+    """``(1 - weight) R + weight * passed / n_openings``: the paper's reward R = 1 / (1 + alpha C)
+    blended with the share of openings passed before the first failing waypoint (GRPO's
+    ``rollout.progress_weight``). A feasible plan scores 1 either way, and an answer that
+    gets one opening further always scores more at the same violation cost."""
+    if weight <= 0 or n_openings <= 0:
+        return float(reward)
+    passed = openings_passed(verdict, n_openings, per_opening) or 0
+    return float((1.0 - weight) * reward + weight * passed / n_openings)
+
+
 @dataclass(frozen=True)
 class ScoringConfig:
     """Everything that decides a score: verifier, reward, densifier, parsing.

@@ -57,7 +57,7 @@ import torch
 from geomjax.config import check_fields, plain_config
 from geomjax.errors import UserError
 from geomjax.scene import Scene, parse_scene
-from geomjax.scoring import ScoringConfig
+from geomjax.scoring import ScoringConfig, progress_reward
 from lmpolicy.model_config import GenerationConfig
 from lmpolicy.sampling import sample_batch, task_generator, task_seed
 from rollout_workers.types import AdapterWeights, RolloutGroup, RolloutTask, tensors_digest
@@ -89,7 +89,9 @@ class WorkerSpec:
     * ``batch_size``: sequences per decode batch; 0 means one task (its G samples) per
       batch. Several tasks share a batch only when ``batch_size >= 2 G``.
     * ``scoring``: the shared scorer's config; ``reward_fn``: optional
-      ``"module:function"`` taking ``(text, scene)`` and returning the reward.
+      ``"module:function"`` taking ``(text, scene)`` and returning the reward;
+      ``progress_weight`` w: the reward is ``(1 - w) R + w * openings passed / openings``
+      (:func:`geomjax.scoring.progress_reward`; 0: the paper's R alone).
     * ``threads``: torch CPU threads, set at start (Ray would otherwise leave 1).
     * ``compile_cache``: JAX's persistent compilation cache for the scorer, as
       ``runtime.compile_cache`` (``auto``, a folder, or None: off). A Ray actor is a new
@@ -118,6 +120,7 @@ class WorkerSpec:
     threads: int = 1
     worker_id: int = 0
     reward_fn: str | None = None
+    progress_weight: float = 0.0
     compile_cache: str | None = "auto"
     fault_file: str | None = None
     engine: Mapping[str, Any] = field(default_factory=dict)
@@ -139,6 +142,7 @@ class WorkerSpec:
             (self.threads >= 1, "threads", "must be >= 1 (torch threads per worker)"),
             (self.reward_fn is None or ":" in self.reward_fn, "reward_fn",
              "a 'module:function' path, e.g. mypkg.rewards:toy"),
+            (0.0 <= self.progress_weight <= 1.0, "progress_weight", "must be in [0, 1]"),
         ]
         check_fields(self, "rollout", checks, RolloutConfigError)
         if not isinstance(self.scoring, ScoringConfig):
@@ -459,7 +463,9 @@ class RolloutWorker:
             rewards = [[float(self.reward_fn(text, scene)) for text in group]
                        for scene, group in zip(scenes, texts, strict=True)]
         else:
-            rewards = [[float(a.reward) for a in answers] for answers in scored]
+            w = self.spec.progress_weight
+            rewards = [[progress_reward(a.reward, a.verdict, len(scene.openings), scene.waypoints_per_opening, w)
+                        for a in answers] for scene, answers in zip(scenes, scored, strict=True)]
         scores = [[compact_score(a) for a in answers] for answers in scored]
         return rewards, scores, time.perf_counter() - start
 

@@ -307,7 +307,8 @@ class GRPOTrainer:
         return WorkerSpec(model=model, lora=lora, temperature=gc.temperature, top_p=gc.top_p,
                           top_k=gc.top_k, max_new_tokens=gc.max_new_tokens, prefill=rc.prefill,
                           batch_size=rc.batch_size, scoring=self.scoring, threads=threads,
-                          reward_fn=rc.reward_fn, compile_cache=self.compile_cache(),
+                          reward_fn=rc.reward_fn, progress_weight=rc.progress_weight,
+                          compile_cache=self.compile_cache(),
                           engine=plain(self.cfg.get("engine") or {}))
 
     def compile_cache(self) -> str | None:

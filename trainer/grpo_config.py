@@ -205,6 +205,9 @@ class RolloutConfig:
     reward_fn: str | None = setting(None,
                                     "module:function (text, scene) -> float that replaces the "
                                     "verifier's reward (tests, experiments)")
+    progress_weight: float = setting(0.0,
+                                     "reward shaping: (1 - w) R + w * (openings passed before the first "
+                                     "failing waypoint) / openings; 0: the paper's R = 1 / (1 + alpha C)")
 
     def __post_init__(self) -> None:
         checks = [
@@ -216,6 +219,7 @@ class RolloutConfig:
             (self.max_restarts >= 0, "max_restarts", "must be >= 0"),
             (self.reward_fn is None or ":" in self.reward_fn, "reward_fn",
              "null or module:function"),
+            (0.0 <= self.progress_weight <= 1.0, "progress_weight", "must be in [0, 1]"),
         ]
         check_fields(self, "rollout", checks, GRPOError)
 

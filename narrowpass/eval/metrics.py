@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 
+from geomjax.scoring import openings_passed  # noqa: F401  (re-exported: the metric's definition)
 from geomjax.violations import VIOLATION_NAMES
 
 # The verifier's violation names (geomjax/violations.py), C1..C4, as table columns.
@@ -75,20 +76,6 @@ def pass_at_k(n: int, c: int, k: int) -> float:
     for i in range(n - c + 1, n + 1):
         miss *= 1.0 - k / i
     return 1.0 - miss
-
-
-def openings_passed(verdict: Mapping | None, n_openings: int, per_opening: int) -> int | None:
-    """Openings a waypoint plan got through before its first failure (docs/densifier.md:
-    ``first_fail_waypoint`` i means rows 1..i-1 were reached); None for a plan of dense
-    states, which names no waypoint."""
-    if verdict is None:
-        return 0
-    if verdict.get("feasible"):
-        return n_openings
-    fail = verdict.get("first_fail_waypoint")
-    if fail is None:
-        return None
-    return min(n_openings, max(0, int(fail) - 1) // max(1, per_opening))
 
 
 def _attempt(record: Mapping, which: str) -> Mapping:

@@ -190,3 +190,26 @@ def test_float64_reaches_the_kernels_from_every_command(tmp_path):
     assert set(seen) == {"verify", "densify", "eval", "plot", "record"}
     for name, dtypes in seen.items():
         assert dtypes == ["float64"], (name, dtypes)
+
+
+# ---- the progress term (GRPO's rollout.progress_weight) --------------------------------------
+
+from hypothesis import given  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@given(reward=st.floats(0.0, 1.0), weight=st.floats(0.0, 1.0), n_open=st.integers(1, 5),
+       per=st.integers(1, 4), fail=st.integers(1, 30))
+def test_progress_reward_is_a_blend_that_rewards_getting_further(reward, weight, n_open, per, fail):
+    from geomjax.scoring import openings_passed, progress_reward
+
+    failed = {"feasible": False, "first_fail_waypoint": fail, "violation": "collision"}
+    got = progress_reward(reward, failed, n_open, per, weight)
+    passed = openings_passed(failed, n_open, per)
+    assert got == pytest.approx((1 - weight) * reward + weight * passed / n_open)
+    assert 0.0 <= got <= 1.0 + 1e-12
+    further = {**failed, "first_fail_waypoint": fail + per}  # one opening further, same cost
+    assert progress_reward(reward, further, n_open, per, weight) >= got
+    assert progress_reward(1.0, {"feasible": True}, n_open, per, weight) == pytest.approx(1.0)
+    assert progress_reward(reward, failed, n_open, per, 0.0) == reward  # weight 0: the paper's R
+    assert progress_reward(0.0, None, n_open, per, weight) == 0.0  # no plan: nothing passed

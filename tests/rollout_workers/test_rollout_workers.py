@@ -188,6 +188,23 @@ def test_scoring_stage_matches_scorer(worker):
     assert seconds > 0
 
 
+def test_progress_weight_blends_the_openings_passed_into_the_reward():
+    from geomjax.scoring import progress_reward
+
+    shaped = RolloutWorker(replace(SPEC, progress_weight=0.5))
+    scene = SCENES[0]
+    texts = ["x,y,phi\n3.0,2.0,0.0", "x,y,phi\n3.0,3.9,0.0", "no csv"]
+    rewards, scores, _ = shaped.score_groups([scene], [texts])
+    want = Scorer(ScoringConfig()).score_texts(scene, texts)
+    assert rewards[0] == [progress_reward(a.reward, a.verdict, 1, scene.waypoints_per_opening, 0.5)
+                          for a in want]
+    assert rewards[0][0] == 1.0 and rewards[0][2] == 0.0  # feasible: 1 either way; unparsed: 0
+    assert rewards[0][1] == pytest.approx(0.5 * want[1].reward)  # failed at the only opening
+    assert [s["reward"] for s in scores[0]] == [a.reward for a in want]  # verdicts keep the paper's R
+    with pytest.raises(RolloutConfigError, match="progress_weight"):
+        WorkerSpec(model=TINY, progress_weight=1.5)
+
+
 def test_reward_fn_hook_replaces_reward_keeps_verdicts():
     spec = replace(SPEC, reward_fn="test_rollout_workers:toy_reward")
     hooked = RolloutWorker(spec)
