@@ -9,6 +9,7 @@ code. Rendering is a pure function of (scene, note, config): same input, same by
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -74,6 +75,55 @@ class PromptConfig:
     @classmethod
     def from_cfg(cls, cfg: Mapping[str, Any] | None) -> PromptConfig:
         return config_from_mapping(cls, cfg, "prompt", PromptError)
+
+
+class _Lazy:
+    """Template text computed only when a template prints it (``{{ o.fits }}``): the geometry
+    behind it costs ~50 ms an opening, which prompts that do not show it should not pay."""
+
+    def __init__(self, compute):
+        self._compute, self._text = compute, None
+
+    def __str__(self) -> str:
+        if self._text is None:
+            self._text = self._compute()
+        return self._text
+
+
+@functools.lru_cache(maxsize=4096)
+def _fit_numbers(verts: tuple, wall_x: tuple, slot_y: tuple) -> tuple[list, float | None, float | None]:
+    """(heading intervals, best heading, its passage y at the wall centre) of one opening; cached:
+    SFT renders every prompt again each epoch."""
+    from geomjax.baselines.openings import passage_path
+    from geomjax.difficulty import best_heading, heading_grid, intervals, passage_headings
+    from geomjax.scene import Rect
+
+    v = np.asarray(verts, dtype=np.float64)
+    step, resolution = float(np.radians(5.0)), 0.025
+    mask = passage_headings(v, wall_x, slot_y, step, resolution)
+    grid = heading_grid(step)
+    spans = intervals(mask, grid)
+    phi = best_heading(mask, grid) if spans else None
+    path = None if phi is None else passage_path(v, Rect(x=wall_x, y=slot_y), phi, resolution)
+    y = None
+    if path is not None:
+        y = float(path[int(np.argmin(np.abs(path[:, 0] - (wall_x[0] + wall_x[1]) / 2))), 1])
+    return spans, phi, y
+
+
+def opening_fit(scene: Scene, index: int, num) -> str:
+    """What fits through opening ``index``: the heading intervals (radians) at which the object
+    passes the wall at a fixed heading, and the best one with the y of its passage at the
+    wall's centre (geomjax.difficulty, the numbers ``opening_best_heading`` uses)."""
+    rect = scene.openings[index]
+    verts = tuple(tuple(float(c) for c in v) for v in scene.object.vertices)
+    spans, phi, y = _fit_numbers(verts, (float(rect.x[0]), float(rect.x[1])), (float(rect.y[0]), float(rect.y[1])))
+    if not spans:
+        return "fits no fixed heading"
+    text = "fits phi " + " or ".join(f"[{num(a)},{num(b)}]" for a, b in spans)
+    if phi is not None and y is not None:
+        text += f"; best phi {num(phi)} at y {num(y)}"
+    return text
 
 
 def resolve_template(name: str) -> Path:
@@ -156,8 +206,9 @@ class PromptBuilder:
         openings = [
             {"x": self._interval(*o.x), "y": self._interval(*o.y), "width": self.num(o.y[1] - o.y[0]),
              "thickness": self.num(o.x[1] - o.x[0]), "centre_y": self.num((o.y[0] + o.y[1]) / 2),
-             "centre_x": self.num((o.x[0] + o.x[1]) / 2)}
-            for o in scene.openings
+             "centre_x": self.num((o.x[0] + o.x[1]) / 2),
+             "fits": _Lazy(lambda i=i: opening_fit(scene, i, self.num))}
+            for i, o in enumerate(scene.openings)
         ]
         gaps = [
             {"a": i + 1, "b": i + 2, "x": self._interval(a.x[1], b.x[0]),

@@ -243,3 +243,34 @@ def test_answer_without_stripped_zeros_has_constant_tokens_per_row():
     res = parse_waypoints(text, len(wp))
     assert res.ok
     np.testing.assert_allclose(res.waypoints, wp, atol=0.005 + 1e-9)
+
+
+def test_compact_fit_prompt_states_what_fits_each_opening_and_only_it_pays(scenes, monkeypatch):
+    """prompt=compact_fit adds each opening's fitting headings and the best one's passage y (the
+    numbers opening_best_heading uses); prompts that do not print them never compute them."""
+    import re
+
+    from geomjax.baselines.openings import opening_best_heading_waypoints
+    from lmpolicy import prompts as prompts_module
+    from narrowpass.compose import compose
+
+    fit = OmegaConf.to_container(compose("eval_cmd", ["prompt=compact_fit"]).prompt, resolve=True)
+    builder = PromptBuilder(fit)
+    for scene in scenes[:3]:
+        text = builder.render(scene)
+        lines = [ln for ln in text.splitlines() if re.match(r"^\d+: wall x", ln)]
+        assert len(lines) == len(scene.openings)
+        best = opening_best_heading_waypoints(scene).reshape(len(scene.openings), -1, 3)
+        for line, rows in zip(lines, best, strict=True):
+            if "best phi" in line:
+                phi = float(re.search(r"best phi (-?[\d.]+)", line).group(1))
+                assert phi == pytest.approx(rows[0, 2], abs=0.006)  # the heuristic's heading
+        assert text.count("gap ") == len(scene.openings) - 1
+    compact = OmegaConf.to_container(compose("eval_cmd", ["prompt=compact"]).prompt, resolve=True)
+
+    def boom(*_):
+        raise AssertionError("computed without being shown")
+
+    monkeypatch.setattr(prompts_module, "_fit_numbers", boom)
+    PromptBuilder(compact).render(scenes[5])
+    PromptBuilder(DEFAULT_CFG).render(scenes[5])
