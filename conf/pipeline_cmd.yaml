@@ -28,6 +28,7 @@ failure_driven: true        # failure-driven SFT: the same run with the verifier
 fd_branch_epoch: 2          # failure-driven SFT branches from the plain run at the start of this epoch (0: from scratch)
 fd_note_prompts: 16         # training prompts re-answered at each note refresh
 fd_notes_every: 1           # refresh the notes every N epochs
+fd_notes_feasible: true     # a solved prompt gets the "feasible" note (the paper); false: notes only on failure
 fd_notes_dropout: 0.5       # each epoch a note is left out with this probability (the note-free prompt is trained on too)
 grpo_preset: cpu            # grpo=<preset> (conf/grpo/)
 grpo_steps: 100             # GRPO steps from the last SFT adapter (0: no GRPO)

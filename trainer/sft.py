@@ -182,10 +182,12 @@ class NoteRefresh:
 def refresh_notes(loaded: Any, prompts: Any, scorer: Any, demos: Sequence[Any],
                   notes: Sequence[str | None], indices: Sequence[int],
                   gen_cfg: Mapping[str, Any] | None, *, batch_size: int = 8,
-                  autocast: Any = None, progress: bool = False, engine: Any = None) -> NoteRefresh:
+                  autocast: Any = None, progress: bool = False, engine: Any = None,
+                  feasible_note: bool = True) -> NoteRefresh:
     """The current model answers prompts ``indices`` (each with its current note); the
     shared scorer turns every answer into the note it trains with next. ``engine``: a vLLM
-    engine already serving the current weights answers instead of ``generate``."""
+    engine already serving the current weights answers instead of ``generate``.
+    ``feasible_note=False``: a feasible answer leaves its prompt without a note."""
     from contextlib import nullcontext
 
     from lmpolicy.generation import generate_detailed
@@ -209,7 +211,7 @@ def refresh_notes(loaded: Any, prompts: Any, scorer: Any, demos: Sequence[Any],
     new = list(notes)
     records, kinds, reasons = [], Counter(), Counter()
     for i, out, (ans,) in zip(indices, outs, scored, strict=True):
-        note = ans.note(prompts)
+        note = ans.note(prompts) if (feasible_note or not ans.feasible) else None
         new[i] = note
         kind = "feasible" if ans.feasible else (ans.violation or "unparsed")
         kinds[kind] += 1
@@ -399,7 +401,8 @@ class SFTTrainer:
         done = refresh_notes(self.gen_loaded, self.prompts, self.scorer, self.demos, self.notes, mine,
                              self.cfg.get("generation"), batch_size=sc.notes_batch_size,
                              engine=self.note_engine(),
-                             autocast=accelerator.autocast() if self.notes_autocast else None)
+                             autocast=accelerator.autocast() if self.notes_autocast else None,
+                             feasible_note=sc.notes_feasible)
         records = _gather(accelerator, done.records)
         for r in records:
             self.notes[r["index"]] = r["note"]

@@ -103,6 +103,10 @@ class SFTConfig(LoRAFields):
     notes_every: int = setting(1,
                                "refresh the notes after every N-th epoch (1: each epoch, as the "
                                "paper; 2 halves the refresh time of a many-epoch CPU run)")
+    notes_feasible: bool = setting(True,
+                                   "a feasible refresh answer's prompt gets the 'feasible' note (the "
+                                   "paper); false: notes only on failure, a solved example trains "
+                                   "with the evaluation prompt")
     notes_dropout: float = setting(0.0,
                                    "each epoch, train each noted example without its note with "
                                    "this probability (0: the paper; the notes select the failed, "

@@ -107,6 +107,7 @@ def test_stages_say_the_recipe(tmp_path):
     assert all("resume=true" in c for c in commands if c[0] in ("sft", "grpo"))
     fd = next(c for c in commands if c[0] == "sft" and "sft.failure_notes=true" in c)
     assert f"sft.branch_from={tmp_path / 'runs' / 'sft'}" in fd and "sft.branch_epoch=2" in fd
+    assert "sft.notes_feasible=false" not in fd
     grpo = next(c for c in commands if c[0] == "grpo")
     assert f"adapter={tmp_path / 'runs' / 'fd-sft' / 'adapter'}" in grpo
     assert "grpo.checkpoint_every=4" in grpo and "grpo.checkpoint_keep=3" in grpo
@@ -129,6 +130,9 @@ def test_stage_options(tmp_path, monkeypatch):
     stages, adapters = pipeline_mod.pipeline_stages(small(tmp_path, "failure_driven=false", "base_row=false",
                                                           "grpo_steps=0", "pass_at_k_n=0"))
     assert [s.name for s in stages] == ["data", "planners and heuristics", "LoRA SFT"]
+    stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "fd_notes_feasible=false"))
+    fd = next(c for s in stages for c in s.commands if "sft.failure_notes=true" in c)
+    assert "sft.notes_feasible=false" in fd
     assert list(adapters) == ["sft"]
     with pytest.raises(UsageError, match="fd_branch_epoch=4"):
         pipeline_mod.pipeline_stages(small(tmp_path, "fd_branch_epoch=4"))

@@ -257,6 +257,10 @@ def test_notes_from_planted_answers(files, tiny, monkeypatch):
     assert out.stats["mix"]["unparsed"] == 2 and out.stats["mix"]["feasible"] == 1
     # the note lands in the next prompt
     assert out.notes[1] in prompts.render(demos[1].scene, out.notes[1])
+    # sft.notes_feasible=false: notes only on failure; the solved prompt goes back to no note
+    only = refresh_notes(tiny, prompts, scorer, demos, out.notes, [0, 1, 2, 3], {}, feasible_note=False)
+    assert only.notes[0] is None and only.notes[1:] == out.notes[1:]
+    assert only.records[0]["note"] is None and only.records[0]["feasible"]
 
 
 def test_adapter_loads_in_eval_and_changes_answers(files, tmp_path, capsys):
