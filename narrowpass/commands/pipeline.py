@@ -136,6 +136,14 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
          ["n_train=0", f"n_eval_id={int(cfg.n_eval_id)}", f"n_eval_ood={int(cfg.n_eval_ood)}",
           f"seed_eval_id={int(cfg.seed_eval_id)}", f"seed_eval_ood={int(cfg.seed_eval_ood)}"]),
     ]
+    n_easy = int(cfg.curriculum_easy)
+    if n_easy > 0:
+        easy_seed = int(cfg.seed_train) + 1
+        if easy_seed in (int(cfg.seed_val), int(cfg.seed_eval_id), int(cfg.seed_eval_ood)):
+            raise UsageError(f"curriculum_easy: its seed seed_train + 1 = {easy_seed} is another set's")
+        sets.append(("train-easy", {"train": n_easy, "eval_id": 0, "eval_ood": 0}, {"train": easy_seed},
+                     [f"n_train={n_easy}", "n_eval_id=0", "n_eval_ood=0", f"seed_train={easy_seed}",
+                      "scene_ranges@scenes_id=easy"]))
     data_steps: list = []
     for name, counts, seeds, args in sets:
         folder = lay.data / name
@@ -143,8 +151,10 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
             print(f"pipeline: data/{name} is built ({folder / 'manifest.json'} matches); kept", flush=True)
         else:
             data_steps.append(["demos", f"out={folder}", *args, jobs])
-    data_steps += [lambda: _mix(lay.data / "eval"),
-                   lambda: _check_disjoint({"train": lay.train, "val": lay.val, "held-out": lay.held_out})]
+    disjoint = {"train": lay.train, "val": lay.val, "held-out": lay.held_out}
+    if n_easy > 0:
+        disjoint["train-easy"] = lay.data / "train-easy" / "train.jsonl"
+    data_steps += [lambda: _mix(lay.data / "eval"), lambda: _check_disjoint(disjoint)]
     stages = [Stage("data", data_steps)]
 
     figures = f"eval.figures={int(cfg.figures)}"
@@ -178,7 +188,15 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
                   f"sft.limit={int(cfg.n_train)}", *model, "resume=true", *map(str, cfg.sft_overrides)]
     keep = ([f"sft.checkpoint_keep={epochs - branch + 1}", "sft.save_frozen_cache=true"]
             if cfg.failure_driven and branch else [])
-    stages.append(Stage("LoRA SFT", [[*sft_common, f"out={sft_dir}", *keep],
+    init: list[str] = []
+    if n_easy > 0:  # the curriculum: easy scenes first, then the train set from that adapter
+        easy_dir = lay.runs / "sft-easy"
+        stages.append(Stage("SFT on easy scenes", [[
+            "sft", f"data={lay.data / 'train-easy' / 'train.jsonl'}", f"sft={cfg.sft_preset}", prompt,
+            f"sft.epochs={int(cfg.curriculum_epochs)}", f"sft.limit={n_easy}", *model, "resume=true",
+            *map(str, cfg.sft_overrides), f"out={easy_dir}"]]))
+        init = [f"sft.init_adapter={easy_dir / 'adapter'}"]
+    stages.append(Stage("LoRA SFT", [[*sft_common, f"out={sft_dir}", *keep, *init],
                                      *rows("sft", [*llm, f"model.adapter={sft_dir / 'adapter'}"])]))
     adapters["sft"] = sft_dir / "adapter"
     last = sft_dir / "adapter"

@@ -130,6 +130,15 @@ def test_stage_options(tmp_path, monkeypatch):
     stages, adapters = pipeline_mod.pipeline_stages(small(tmp_path, "failure_driven=false", "base_row=false",
                                                           "grpo_steps=0", "pass_at_k_n=0"))
     assert [s.name for s in stages] == ["data", "planners and heuristics", "LoRA SFT"]
+    stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "curriculum_easy=3"))
+    assert [s.name for s in stages][3:5] == ["SFT on easy scenes", "LoRA SFT"]
+    assert ["demos", f"out={tmp_path / 'data' / 'train-easy'}", "n_train=3", "n_eval_id=0", "n_eval_ood=0",
+            "seed_train=1001", "scene_ranges@scenes_id=easy", "jobs=2"] in stages[0].commands
+    easy, main = stages[3].commands[0], stages[4].commands[0]
+    assert f"out={tmp_path / 'runs' / 'sft-easy'}" in easy and "sft.limit=3" in easy
+    assert f"sft.init_adapter={tmp_path / 'runs' / 'sft-easy' / 'adapter'}" in main
+    fd = next(c for s in stages for c in s.commands if "sft.failure_notes=true" in c)
+    assert not any(a.startswith("sft.init_adapter") for a in fd)  # the branch starts from the trunk
     stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "fd_notes_feasible=false"))
     fd = next(c for s in stages for c in s.commands if "sft.failure_notes=true" in c)
     assert "sft.notes_feasible=false" in fd
