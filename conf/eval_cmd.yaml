@@ -8,6 +8,7 @@ defaults:
   - prompt: default        # the prompt template (llm policy)
   - model: smollm2         # the model of the llm policy (model=hf model.path=DIR for any HF folder)
   - generation: default    # greedy decoding by default
+  - decoding: plain        # plain: one answer per scene (Table 1) | guided: verifier-guided search over per-opening blocks (lmpolicy/guided.py)
   - engine: auto           # generation engine of policy=llm: auto (vllm on CUDA when installed, else hf) | hf | vllm
   - eval: default          # batch size, retries, figures, ...
   - policy: expert         # llm | expert | straight | prm_subgoal | astar_full | rrtconnect

@@ -115,15 +115,21 @@ class Densifier:
         """Dense trajectory through start, ``waypoints`` (n, 3) and goal."""
         return self.densify_many(scene, [waypoints])[0]
 
-    def densify_many(self, scene: Scene, waypoint_sets: Sequence[np.ndarray]) -> list[DenseTrajectory]:
+    def densify_many(self, scene: Scene, waypoint_sets: Sequence[np.ndarray], *,
+                     to_goal: bool = True) -> list[DenseTrajectory]:
         """Densify several plans of one scene (the G completions of a prompt) together.
 
         Results equal those of :meth:`densify` plan by plan; batching only shares kernel
-        calls (and identical segments are planned once).
+        calls (and identical segments are planned once). ``to_goal=False`` densifies a
+        partial plan, start -> the waypoints so far, without the segment to the goal: every
+        segment is planned on its own, so a prefix's states are exactly the first segments of
+        any plan that continues it (guided decoding checks prefixes this way).
         """
         plans = [_as_waypoints(w) for w in waypoint_sets]
         start, goal = np.asarray(scene.start, np.float64), np.asarray(scene.goal, np.float64)
-        points = [np.vstack([start, w, goal]) for w in plans]
+        if not to_goal and any(len(w) == 0 for w in plans):
+            raise ValueError("a partial plan (to_goal=False) needs at least one waypoint")
+        points = [np.vstack([start, w, goal]) if to_goal else np.vstack([start, w]) for w in plans]
         segments: dict[bytes, _Segment] = {}
         for pts in points:
             for k in range(len(pts) - 1):

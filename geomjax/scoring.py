@@ -176,16 +176,18 @@ class PlanScorer:
         """Score a group of plans of one scene (PlanInputs, waypoint arrays, or None)."""
         return self.score_groups([(scene, plans)])[0]
 
-    def score_groups(self, groups: Sequence[tuple[Scene, Sequence]]) -> list[list[PlanScore]]:
+    def score_groups(self, groups: Sequence[tuple[Scene, Sequence]], *, to_goal: bool = True
+                     ) -> list[list[PlanScore]]:
         """Score many groups: each scene's waypoint plans densified together, then every
-        plan of every group verified in a single kernel call."""
+        plan of every group verified in a single kernel call. ``to_goal=False`` scores
+        waypoint plans as prefixes: start -> their last waypoint, no segment to the goal."""
         prepared: list[list[tuple[PlanInput, DenseTrajectory | None, np.ndarray | None]]] = []
         cases: list[Case] = []
         for scene, plans in groups:
             inputs = [as_plan(p) for p in plans]
             wanted = [k for k, p in enumerate(inputs) if p.waypoints is not None]
             denses = dict(zip(wanted, self.densifier.densify_many(
-                scene, [inputs[k].waypoints for k in wanted]), strict=True)) if wanted else {}
+                scene, [inputs[k].waypoints for k in wanted], to_goal=to_goal), strict=True)) if wanted else {}
             rows = []
             for k, plan in enumerate(inputs):
                 dense = denses.get(k)

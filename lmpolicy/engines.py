@@ -149,11 +149,17 @@ def resolve_engine(cfg: EngineConfig | Mapping[str, Any] | str | None,
 
 
 def exact_rows_regex(rows: int, prefill: str = "") -> str:
-    """The answer of exactly ``rows`` rows as a regular expression (after ``prefill``)."""
+    """The answer of exactly ``rows`` rows as a regular expression (after ``prefill``: the start of
+    the header, or the header and whole rows, as guided decoding continues a prefix)."""
     header = "x,y,phi\n"
+    if prefill.startswith(header) and prefill.endswith("\n"):
+        left = int(rows) - (prefill.count("\n") - 1)
+        if left < 1:
+            raise EngineError(f"generation.exact_rows: the prefill already holds {rows - left} of {rows} rows")
+        return rf"({_ROW_RE}){{{left}}}"
     if prefill and not header.startswith(prefill):
         raise EngineError(f"generation.exact_rows with prefill={prefill!r}: the vLLM engine "
-                          "supports a prefill that is the start of the header only")
+                          "supports a prefill that is the start of the header, or the header and whole rows")
     rest = header[len(prefill):].replace("\n", r"\n")
     return rf"{rest}({_ROW_RE}){{{int(rows)}}}"
 

@@ -36,6 +36,7 @@ CONFIG_NODES: dict[str, dict[str, str]] = {
                   "rrtconnect": "geomjax.baselines.rrt:RRTConfig"},
     "prompt": {"default": "lmpolicy.prompts:PromptConfig"},
     "generation": {"default": "lmpolicy.model_config:GenerationConfig"},
+    "decoding": {"guided": "lmpolicy.guided:GuidedConfig"},
     "engine": {"auto": "lmpolicy.engines:EngineConfig"},
     "ray": {"default": "rollout_workers.ray_session:RayConfig"},
     "rollout": {"default": "trainer.grpo_config:RolloutConfig"},

@@ -72,9 +72,10 @@ def cmd_eval(overrides: Sequence[str]) -> None:
     policy_cfg = {"expert": {**(plain.get("expert") or {}), "dtype": dtype},
                   "planner": plain["policy"].get("planner"),
                   "prompt": plain.get("prompt"), "model": plain.get("model"),
-                  "generation": plain.get("generation"), "engine": plain.get("engine")}
+                  "generation": plain.get("generation"), "engine": plain.get("engine"),
+                  "decoding": plain.get("decoding")}
     policy = make_policy(name, policy_cfg, densifier=scorer.plans.densifier,
-                         kernel_cfg=scorer.plans.kernel_cfg)
+                         kernel_cfg=scorer.plans.kernel_cfg, scorer=scorer)
     label = settings.label or policy.name
     if "/" in label or label in ("", ".", ".."):
         raise UsageError(f"eval.label={label!r}: must be a plain folder name")

@@ -88,7 +88,7 @@ def group_metrics(records: Sequence[Mapping], which: str = "first") -> dict:
     n = len(records)
     parsed = success = 0
     counts = dict.fromkeys(VIOLATION_COLUMNS.values(), 0)
-    rewards, seconds = [], []
+    rewards, seconds, tokens, blocks = [], [], [], []
     passed = openings = 0
     for rec in records:
         att = _attempt(rec, which)
@@ -115,6 +115,11 @@ def group_metrics(records: Sequence[Mapping], which: str = "first") -> dict:
         rewards.append(float(reward))
         if rec.get("seconds") is not None:
             seconds.append(float(rec["seconds"]))
+        info = att.get("info") or {}
+        if info.get("new_tokens") is not None:  # sampled tokens: a guided search's are many answers' worth
+            tokens.append(float(info["new_tokens"]))
+        if info.get("blocks_sampled") is not None:
+            blocks.append(float(info["blocks_sampled"]))
     mean = sum(rewards) / n if n else None
     std = math.sqrt(sum((r - mean) ** 2 for r in rewards) / n) if n else None
     interval = wilson_interval(success, n)
@@ -123,7 +128,9 @@ def group_metrics(records: Sequence[Mapping], which: str = "first") -> dict:
            **{k: _pct(v, n) for k, v in counts.items()},
            "opening_pass_pct": _pct(passed, openings),
            "reward_mean": mean, "reward_std": std,
-           "seconds_per_scene": sum(seconds) / len(seconds) if seconds else None}
+           "seconds_per_scene": sum(seconds) / len(seconds) if seconds else None,
+           "tokens_per_scene": sum(tokens) / len(tokens) if tokens else None,
+           **({"blocks_per_scene": sum(blocks) / len(blocks)} if blocks else {})}
     return out
 
 

@@ -257,7 +257,7 @@ class LLMPolicy:
 
     kind = "text"
 
-    def __init__(self, cfg: Mapping, *, loaded=None, **_: Any):
+    def __init__(self, cfg: Mapping, *, loaded=None, scorer=None, **_: Any):
         import torch
 
         from lmpolicy.engines import EngineConfig, VLLMEngine, resolve_engine
@@ -274,9 +274,31 @@ class LLMPolicy:
         self.gen_cfg = cfg.get("generation")
         adapter = (cfg.get("model") or {}).get("adapter")
         self.name = "llm" if not adapter else "llm+adapter"
+        decoding = dict(cfg.get("decoding") or {"name": "plain"})
+        self.guided = None
+        if decoding.get("name", "plain") == "guided":
+            from lmpolicy.answer_scoring import Scorer
+            from lmpolicy.guided import GuidedConfig, GuidedDecoder
+
+            self.guided = GuidedDecoder(GuidedConfig.from_cfg(decoding), self.prompts,
+                                        scorer if scorer is not None else Scorer(prompts=self.prompts),
+                                        loaded=self.loaded, engine=self.engine, generation=self.gen_cfg)
+            self.name += "+guided"
+        elif decoding.get("name", "plain") != "plain":
+            raise UsageError(f"decoding={decoding.get('name')}: plain or guided")
 
     def answer(self, scenes, notes):
         from lmpolicy.generation import generate_detailed
+
+        if self.guided is not None:  # one search per scene; its answer is scored like any other
+            outs = []
+            for scene, note in zip(scenes, notes, strict=True):
+                found = self.guided.solve(scene, note)
+                outs.append(PolicyOutput(text=found.text, plan_seconds=found.seconds,
+                                         info={"new_tokens": found.tokens_sampled,
+                                               "blocks_sampled": found.blocks_sampled,
+                                               "search_feasible": found.feasible, "levels": found.levels}))
+            return outs
 
         prompts = [self.prompts.messages(s, n) for s, n in zip(scenes, notes, strict=True)]
         rows = [self.prompts.expected_rows(s) for s in scenes]
@@ -294,10 +316,10 @@ POLICIES = ("llm", "expert", "straight", "certificate", "prm_subgoal", "astar_fu
 
 
 def make_policy(name: str, cfg: Mapping, *, densifier=None, loaded=None,
-                kernel_cfg=None) -> Policy:
+                kernel_cfg=None, scorer=None) -> Policy:
     """The policy called ``name`` (one of :data:`POLICIES`), configured from ``cfg``."""
     if name == "llm":
-        return LLMPolicy(cfg, loaded=loaded)
+        return LLMPolicy(cfg, loaded=loaded, scorer=scorer)
     if name == "expert":
         return ExpertPolicy(cfg, densifier=densifier)
     if name == "straight":

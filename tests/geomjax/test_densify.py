@@ -308,3 +308,32 @@ def test_per_scene_work_is_cached_and_reused(scenes):
     assert np.array_equal(first.states, again.states)
     densifier.densify(scenes[0], plan)  # evicts the first scene (cache_scenes=1)
     assert densifier.lattice(scene) is not lat
+
+
+def test_a_prefix_is_the_first_segments_of_every_plan_that_continues_it():
+    """Guided decoding checks partial plans (to_goal=False): start -> the waypoints so far. Each
+    segment is planned on its own, so the prefix's states are the full plan's first segments,
+    and a feasible full plan has feasible prefixes; a prefix whose last row collides fails."""
+    from geomjax.config import conf_path
+    from geomjax.scene import parse_scene
+    from geomjax.scoring import PlanScorer
+
+    record = json.loads((conf_path("demo_data") / "demo_train.jsonl").read_text().splitlines()[0])
+    scene, wps = parse_scene(record["scene"]), np.asarray(record["waypoints"], float)
+    scorer = PlanScorer()
+    full = scorer.densifier.densify(scene, wps)
+    prefixes = [wps[:m] for m in range(1, len(wps) + 1)]
+    dense = scorer.densifier.densify_many(scene, prefixes, to_goal=False)
+    for m, d in enumerate(dense, 1):
+        end = full.waypoint_index[m]
+        np.testing.assert_array_equal(d.states, full.states[: end + 1])
+        np.testing.assert_array_equal(d.segment, full.segment[: end + 1])
+    scored = scorer.score_groups([(scene, prefixes)], to_goal=False)[0]
+    assert all(s.feasible for s in scored)
+    bad = wps[:4].copy()
+    bad[-1, 1] = scene.obstacles[0].y[0] + 0.05  # inside the first wall's lower block
+    bad[-1, 0] = sum(scene.obstacles[0].x) / 2
+    (got,) = scorer.score_groups([(scene, [bad])], to_goal=False)[0]
+    assert not got.feasible and got.verdict["first_fail_waypoint"] <= 4
+    with pytest.raises(ValueError, match="at least one waypoint"):
+        scorer.densifier.densify_many(scene, [np.zeros((0, 3))], to_goal=False)

@@ -133,6 +133,13 @@ def test_exact_rows_regex_admits_only_answers_the_parser_takes(rows, extra):
         assert not re.fullmatch(exact_rows_regex(len(rows) + extra), text)
     # after a prefill of the header the rest is matched
     assert re.fullmatch(exact_rows_regex(len(rows), "x,y,phi\n"), text[len("x,y,phi\n"):])
+    # after the header and m whole rows (guided decoding's prefix), exactly the other rows
+    lines = text.splitlines(keepends=True)
+    for m in range(1, len(rows)):
+        prefix = "".join(lines[: m + 1])
+        assert re.fullmatch(exact_rows_regex(len(rows), prefix), text[len(prefix):])
+        if len(rows) - m > 1:
+            assert not re.fullmatch(exact_rows_regex(len(rows), prefix), "".join(lines[m + 2:]))
 
 
 @settings(max_examples=60, deadline=None)
@@ -145,3 +152,5 @@ def test_whatever_the_regex_admits_parses(text, rows):
 def test_a_prefill_that_is_not_the_header_start_is_refused():
     with pytest.raises(EngineError, match="prefill"):
         exact_rows_regex(3, "Sure:\n")
+    with pytest.raises(EngineError, match="already holds 2 of 2"):
+        exact_rows_regex(2, "x,y,phi\n1,2,3\n4,5,6\n")
