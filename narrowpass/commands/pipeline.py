@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -258,19 +257,7 @@ def _export_checkpoint(run: Path, template: Path, step: int, target: Path) -> No
 
 
 def run_step(argv: list[str]) -> None:
-    """A step: ``narrowpass ...`` or ``python -m ...`` (pass@k), as its own process."""
-    if argv and argv[0] == "python":
-        import os
-        import subprocess
-
-        print(f"\n$ python {' '.join(argv[1:])}", flush=True)
-        env = dict(os.environ)
-        root = str(Path(__file__).resolve().parents[2])
-        env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
-        code = subprocess.call([sys.executable, *argv[1:]], env=env)
-        if code != 0:
-            raise UsageError(f"step failed (exit status {code}): python {' '.join(argv[1:])}")
-        return
+    """A step as its own process: ``narrowpass ...``, or ``python -m ...`` (pass@k)."""
     run_subprocess(argv)
 
 

@@ -47,15 +47,19 @@ def run_in_process(argv: list[str]) -> None:
 
 
 def run_subprocess(argv: list[str]) -> None:
-    """Run ``narrowpass ARGV`` as its own process: each step frees its memory and threads
-    (a vLLM engine, Ray, a model) when it ends, and a kill stops one step, not the record."""
-    print(f"\n$ narrowpass {' '.join(argv)}", flush=True)
+    """Run ``narrowpass ARGV`` (or ``python ...`` when ARGV starts with ``python``: a module such
+    as pass@k) as its own process: each step frees its memory and threads (a vLLM engine,
+    Ray, a model) when it ends, and a kill stops one step, not the record."""
+    program = argv[:1] if argv[:1] == ["python"] else ["narrowpass"]
+    rest = argv[1:] if program == ["python"] else argv
+    print(f"\n$ {program[0]} {' '.join(rest)}", flush=True)
     env = dict(os.environ)
     root = str(Path(__file__).resolve().parents[2])  # the checkout, when not installed
     env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
-    code = subprocess.call([sys.executable, "-m", "narrowpass", *argv], env=env)
+    command = [sys.executable, *rest] if program == ["python"] else [sys.executable, "-m", "narrowpass", *rest]
+    code = subprocess.call(command, env=env)
     if code != 0:
-        raise UsageError(f"step failed (exit status {code}): narrowpass {' '.join(argv)}")
+        raise UsageError(f"step failed (exit status {code}): {program[0]} {' '.join(rest)}")
 
 
 def clock(seconds: float) -> str:

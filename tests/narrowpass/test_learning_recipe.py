@@ -356,3 +356,15 @@ def test_tiny_recipe_runs_end_to_end_and_a_second_run_does_nothing(tmp_path, mon
     pipeline_mod.cmd_pipeline(args)
     assert len(ran) == first  # everything finished: nothing runs again
     assert (tmp_path / "models" / "np" / "shipped.json").stat().st_mtime_ns == written  # as good: kept
+
+
+def test_a_step_runs_as_its_own_process_and_a_failure_names_it(tmp_path):
+    from narrowpass.commands.stages import run_subprocess
+
+    marker = tmp_path / "ran"
+    run_subprocess(["python", "-c", f"open({str(marker)!r}, 'w').write('x')"])
+    assert marker.read_text() == "x"
+    with pytest.raises(UsageError, match=r"exit status 3\): python -c"):
+        run_subprocess(["python", "-c", "raise SystemExit(3)"])
+    with pytest.raises(UsageError, match=r"narrowpass nosuchcommand"):
+        run_subprocess(["nosuchcommand"])
