@@ -42,6 +42,9 @@ pass_at_k_rows: [sft, grpo] # the model rows sampled for pass@k
 pass_at_k_k: [1, 4, 16]     # the k of pass@k
 pass_at_k_scenes: 25        # held-out ID scenes sampled for pass@k (the first N)
 pass_at_k_temperature: 1.0  # sampling temperature of pass@k
+guided_rows: []             # model rows also evaluated with verifier-guided decoding (decoding=guided), e.g. [sft, grpo]: rows "<row>+guided", beside plain decoding, never instead
+guided_budget: 64           # sampled blocks per scene of a guided row (decoding.budget)
+guided_scenes: 25           # held-out ID scenes of the guided rows (the first N: a search costs up to budget blocks a scene)
 figures: 1                  # best / worst scenes drawn per evaluated row
 hydra:                     # used by -m only (a sweep: Hydra's sweeper and launcher run the command once per run)
   sweep:

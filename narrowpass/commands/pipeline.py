@@ -227,6 +227,17 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
              *map(str, cfg.grpo_overrides)],
             *curve, *rows("grpo", [*llm, f"model.adapter={grpo_dir / 'adapter'}"])]))
         adapters["grpo"] = grpo_dir / "adapter"
+    guided = [label for label in cfg.guided_rows if label in adapters]
+    unknown = [label for label in cfg.guided_rows if label not in adapters]
+    if unknown:
+        raise UsageError(f"guided_rows={list(cfg.guided_rows)}: {unknown} not among this recipe's rows "
+                         f"({', '.join(adapters)})")
+    if guided:
+        stages.append(Stage("guided decoding", [
+            ["eval", *llm, f"model.adapter={adapters[label]}", "decoding=guided",
+             f"decoding.budget={int(cfg.guided_budget)}", f"scenes={lay.held_out_id}", f"out={lay.eval}",
+             f"eval.label={label}+guided", f"eval.limit={int(cfg.guided_scenes)}", "eval.figures=0", threads]
+            for label in guided]))
     if int(cfg.pass_at_k_n) > 0:
         ks = [str(int(k)) for k in cfg.pass_at_k_k]
         passk = []

@@ -139,6 +139,13 @@ def test_stage_options(tmp_path, monkeypatch):
     assert f"sft.init_adapter={tmp_path / 'runs' / 'sft-easy' / 'adapter'}" in main
     fd = next(c for s in stages for c in s.commands if "sft.failure_notes=true" in c)
     assert not any(a.startswith("sft.init_adapter") for a in fd)  # the branch starts from the trunk
+    stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "guided_rows=[sft,grpo]", "guided_budget=16"))
+    guided = next(s for s in stages if s.name == "guided decoding").commands
+    assert [next(a for a in c if a.startswith("eval.label=")) for c in guided] == [
+        "eval.label=sft+guided", "eval.label=grpo+guided"]
+    assert all("decoding=guided" in c and "decoding.budget=16" in c for c in guided)
+    with pytest.raises(UsageError, match="guided_rows"):
+        pipeline_mod.pipeline_stages(small(tmp_path, "guided_rows=[expert]"))
     stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "fd_notes_feasible=false"))
     fd = next(c for s in stages for c in s.commands if "sft.failure_notes=true" in c)
     assert "sft.notes_feasible=false" in fd
