@@ -44,6 +44,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "grpo": ("narrowpass.commands.grpo:cmd_grpo", "grpo_cmd", "GRPO on the SFT LoRA adapters"),
     "demo": ("narrowpass.commands.demo:cmd_demo", "demo_cmd",
              "the main job at reduced scale on the CPU"),
+    "selftrain": ("narrowpass.commands.selftrain:cmd_selftrain", "selftrain_cmd",
+                  "self-training on what guided decoding finds: data= adapter= out= rounds="),
     "pipeline": ("narrowpass.commands.pipeline:cmd_pipeline", "pipeline_cmd",
                  "the learning recipe, resumable: data, SFT, failure-driven SFT, GRPO, report: out=DIR"),
 }
