@@ -29,7 +29,7 @@ demo: $(STAMP)
 # NARROWPASS_REQUIRE_VLLM=1: the vLLM engine's tests run (a missing engine fails, never skips).
 test: $(STAMP)
 	$(BIN)/lint-imports --no-cache
-	HF_HUB_OFFLINE=1 NARROWPASS_REQUIRE_VLLM=1 $(BIN)/python -m pytest
+	HF_HUB_OFFLINE=1 NARROWPASS_REQUIRE_VLLM=1 $(BIN)/python -m pytest --durations=25
 
 bench: $(STAMP)
 	$(BIN)/pip install -q torch==2.13.0 -e '.[bench]'
