@@ -79,6 +79,7 @@ def learning_figure(report: Mapping, path: Path) -> Path | None:
         ax.text(0.5, 0.5, "no curve points yet", ha="center", transform=ax.transAxes)
     ax.set_xlabel("GRPO step")
     ax.set_ylabel("success %")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_title("held-out ID success along GRPO")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
