@@ -185,13 +185,14 @@ class StraightDensifier:
     """A fake with the densifier's API: straight segments at 0.2 m per step, each marked
     planned (no fallback), so figure and GUI tests need no lattice."""
 
-    def densify_many(self, scene, waypoint_sets):
-        return [self.densify(scene, w) for w in waypoint_sets]
+    def densify_many(self, scene, waypoint_sets, *, to_goal: bool = True):
+        return [self.densify(scene, w, to_goal=to_goal) for w in waypoint_sets]
 
-    def densify(self, scene, waypoints):
+    def densify(self, scene, waypoints, *, to_goal: bool = True):
         from types import SimpleNamespace
 
-        poses = [np.asarray(scene.start), *np.asarray(waypoints).reshape(-1, 3), np.asarray(scene.goal)]
+        poses = [np.asarray(scene.start), *np.asarray(waypoints).reshape(-1, 3)]
+        poses += [np.asarray(scene.goal)] if to_goal else []
         states, segment = [poses[0]], [0]  # the start belongs to "segment 0" (docs/densifier.md#segments)
         for j in range(len(poses) - 1):
             part = line(poses[j], poses[j + 1])[1:]

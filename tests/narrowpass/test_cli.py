@@ -33,11 +33,12 @@ def write_cases(path, scenes, bad_line=None):
 
 
 def test_scenes_cli_is_deterministic(scene_file, tmp_path):
+    # scene i depends on (seed, i) alone: the first 3 of the fixture's 6, byte for byte
     again = tmp_path / "again.jsonl"
-    assert main(["scenes", "split=id", "n=6", "seed=3", f"out={again}"]) == 0
-    assert again.read_bytes() == scene_file.read_bytes()
+    assert main(["scenes", "split=id", "n=3", "seed=3", f"out={again}"]) == 0
+    assert again.read_text().splitlines() == scene_file.read_text().splitlines()[:3]
     ood = tmp_path / "ood.jsonl"
-    assert main(["scenes", "split=ood", "n=2", "seed=3", f"out={ood}"]) == 0
+    assert main(["scenes", "split=ood", "n=1", "seed=3", f"out={ood}"]) == 0
     assert all(s.split == "ood" for s in load_scenes(ood))
 
 

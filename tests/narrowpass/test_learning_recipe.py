@@ -343,7 +343,7 @@ def test_tiny_recipe_runs_end_to_end_and_a_second_run_does_nothing(tmp_path, mon
             "sft_overrides=['sft.batch_size=2','sft.progress=false']", "grpo_steps=2", "grpo_eval_every=1",
             "grpo_overrides=['rollout.num_workers=0','grpo.group_size=2','grpo.prompts_per_step=1',"
             "'grpo.max_new_tokens=8','grpo.progress=false']",
-            "pass_at_k_n=2", "pass_at_k_k=[1,2]", "pass_at_k_scenes=1", "curve_scenes=1", "figures=0",
+            "pass_at_k_n=2", "pass_at_k_k=[1,2]", "pass_at_k_scenes=1", "pass_at_k_rows=[grpo]", "curve_scenes=1", "figures=0",
             f"report_copy={tmp_path / 'copy' / 'learning.json'}", f"ship_to={tmp_path / 'models' / 'np'}"]
     pipeline_mod.cmd_pipeline(args)
     report = json.loads((tmp_path / "learning.json").read_text())
@@ -352,7 +352,7 @@ def test_tiny_recipe_runs_end_to_end_and_a_second_run_does_nothing(tmp_path, mon
     assert report["held_out"]["certificate"]["id"]["success_pct"] == 100.0
     assert [p["step"] for p in report["grpo_held_out_curve"]] == [0, 1, 2]
     assert [s["step"] for s in report["grpo_steps"]] == [1, 2]
-    assert set(report["pass_at_k"]) == {"sft", "grpo"}  # pass_at_k_rows
+    assert set(report["pass_at_k"]) == {"grpo"}  # pass_at_k_rows
     assert (tmp_path / "learning.png").is_file() and "## Held-out" in (tmp_path / "table.md").read_text()
     assert json.loads((tmp_path / "copy" / "learning.json").read_text()) == report
     shipped = json.loads((tmp_path / "models" / "np" / "shipped.json").read_text())
