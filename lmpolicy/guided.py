@@ -65,7 +65,6 @@ class Candidate:
     """A prefix: the answer text so far (header and whole blocks) and its partial verdict."""
 
     text: str
-    blocks: int
     feasible: bool = True
     cost: float = 0.0
     first_fail: int | None = None
@@ -120,9 +119,8 @@ class GuidedDecoder:
 
     def _check(self, scene: Scene, texts: Sequence[str], rows: int, last: bool) -> list[Candidate]:
         """Verify candidate prefixes of ``rows`` rows (the whole answer at the last level)."""
-        blocks = rows // scene.waypoints_per_opening
         parsed = [parse_waypoints(t, rows) for t in texts]
-        out = [Candidate(t, blocks, feasible=False, cost=float("inf")) for t in texts]
+        out = [Candidate(t, feasible=False, cost=float("inf")) for t in texts]
         ok = [k for k, p in enumerate(parsed) if p.ok]
         if not ok:
             return out
@@ -130,7 +128,7 @@ class GuidedDecoder:
         scored = self.scorer.plans.score_groups([(scene, plans)], to_goal=last)[0]
         for k, s in zip(ok, scored, strict=True):
             v = s.verdict or {}
-            out[k] = Candidate(texts[k], blocks, feasible=bool(v.get("feasible")), cost=float(v.get("cost", 0.0)),
+            out[k] = Candidate(texts[k], feasible=bool(v.get("feasible")), cost=float(v.get("cost", 0.0)),
                                first_fail=v.get("first_fail_waypoint"))
         return out
 
@@ -144,7 +142,7 @@ class GuidedDecoder:
         cfg, k = self.cfg, scene.waypoints_per_opening
         n_open = len(scene.openings)
         messages = self.prompts.messages(scene, note)
-        beams = [Candidate(HEADER + "\n", 0)]
+        beams = [Candidate(HEADER + "\n")]
         sampled = tokens = 0
         levels: list[dict] = []
         final: Candidate | None = None

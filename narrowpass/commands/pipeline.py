@@ -31,8 +31,6 @@ from typing import Any
 from geomjax.errors import UsageError
 from narrowpass.commands.stages import Stage, StageLog, run_stages, run_subprocess
 
-MODEL_ROWS = ("base", "sft", "fd-sft", "grpo")
-
 
 def _set_ready(folder: Path, counts: dict[str, int], seeds: dict[str, int]) -> bool:
     """Whether ``narrowpass demos`` already wrote this set with these counts and seeds."""

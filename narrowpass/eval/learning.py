@@ -126,9 +126,11 @@ def targets(held_out: Mapping[str, Mapping]) -> dict:
             "moonshot_30pct_id": None if not final else final["success_pct"] >= 30.0}
 
 
-def build_report(out: Path, cfg: Mapping, stage_names: Sequence[str], curve: Sequence[int]) -> dict:
-    held_out = read_rows(out / "eval")
-    val = read_rows(out / "eval-val")
+def build_report(out: Path, cfg: Mapping, stage_names: Sequence[str], curve: Sequence[int], *,
+                 held_out: Mapping[str, dict] | None = None, val: Mapping[str, dict] | None = None) -> dict:
+    """The report as a dict; ``held_out`` / ``val``: the rows when the caller has read them."""
+    held_out = read_rows(out / "eval") if held_out is None else held_out
+    val = read_rows(out / "eval-val") if val is None else val
     stages = (_read_json(out / "stages.json") or {}).get("stages") or {}
     passk = {}
     for label in MODEL_ROWS:
@@ -181,12 +183,12 @@ def _curve_table(points: Sequence[Mapping]) -> str:
 
 def write_report(out: Path, cfg: Mapping, stage_names: Sequence[str], curve: Sequence[int]) -> Path:
     """Rewrite ``learning.json``, ``table.md`` and ``learning.png`` under ``out``."""
-    report = build_report(out, cfg, stage_names, curve)
+    held_out, val = read_rows(out / "eval"), read_rows(out / "eval-val")
+    report = build_report(out, cfg, stage_names, curve, held_out=held_out, val=val)
     path = out / "learning.json"
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(report, indent=1) + "\n")
     os.replace(tmp, path)
-    held_out, val = read_rows(out / "eval"), read_rows(out / "eval-val")
     parts = [f"# Learning recipe ({'complete' if report['complete'] else 'partial: ' + ', '.join(n for n in stage_names if not (report['stages'].get(n) or {}).get('finished')) + ' to go'})",
              "", f"Held-out scenes: {cfg.get('n_eval_id')} ID + {cfg.get('n_eval_ood')} OOD "
              f"(seeds {cfg.get('seed_eval_id')} / {cfg.get('seed_eval_ood')}); {cfg.get('n_train')} training "

@@ -14,6 +14,19 @@ def _err(entry: Mapping) -> tuple[float, float]:
     return entry["success_pct"] - lo, hi - entry["success_pct"]
 
 
+def _step_axis(ax, drawn: bool, empty: str, title: str) -> None:
+    """A GRPO-step panel's frame: its placeholder when nothing is drawn yet, integer steps."""
+    from matplotlib.ticker import MaxNLocator
+
+    if drawn:
+        ax.legend(fontsize=8)
+    else:
+        ax.text(0.5, 0.5, empty, ha="center", transform=ax.transAxes)
+    ax.set_xlabel("GRPO step")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_title(title)
+
+
 def learning_figure(report: Mapping, path: Path) -> Path | None:
     """Three panels; a panel without data says so. None when there is nothing at all yet."""
     held = report.get("held_out") or {}
@@ -25,7 +38,6 @@ def learning_figure(report: Mapping, path: Path) -> Path | None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import MaxNLocator
 
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     ax = axes[0]
@@ -55,12 +67,7 @@ def learning_figure(report: Mapping, path: Path) -> Path | None:
         ax.plot(x, [s.get("parse_rate", 0.0) for s in steps], label="parse rate")
         ax.plot(x, [s.get("success_rate", 0.0) for s in steps], label="success rate")
         ax.set_ylim(0, 1.02)
-        ax.legend(fontsize=8)
-    else:
-        ax.text(0.5, 0.5, "no GRPO steps yet", ha="center", transform=ax.transAxes)
-    ax.set_xlabel("GRPO step")
-    ax.set_title("GRPO training batches")
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    _step_axis(ax, bool(steps), "no GRPO steps yet", "GRPO training batches")
 
     ax = axes[2]
     if curve:
@@ -74,13 +81,8 @@ def learning_figure(report: Mapping, path: Path) -> Path | None:
             entry = (held.get(name) or {}).get("id")
             if entry:
                 ax.axhline(entry["success_pct"], linestyle=style, color="grey", label=name)
-        ax.legend(fontsize=8)
-    else:
-        ax.text(0.5, 0.5, "no curve points yet", ha="center", transform=ax.transAxes)
-    ax.set_xlabel("GRPO step")
+    _step_axis(ax, bool(curve), "no curve points yet", "held-out ID success along GRPO")
     ax.set_ylabel("success %")
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.set_title("held-out ID success along GRPO")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
