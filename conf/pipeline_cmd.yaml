@@ -32,6 +32,7 @@ fd_note_prompts: 16         # training prompts re-answered at each note refresh
 fd_notes_every: 1           # refresh the notes every N epochs
 fd_notes_feasible: true     # a solved prompt gets the "feasible" note (the paper); false: notes only on failure
 fd_notes_dropout: 0.5       # each epoch a note is left out with this probability (the note-free prompt is trained on too)
+fd_notes_pair: false        # true: each noted example trains beside its note-free copy in the same micro-batch (sft.notes_pair; dropout then 0)
 grpo_preset: cpu            # grpo=<preset> (conf/grpo/)
 grpo_steps: 100             # GRPO steps from the last SFT adapter (0: no GRPO)
 grpo_eval_every: 25         # held-out ID success of the GRPO checkpoints every N steps (the learning curve)

@@ -149,6 +149,23 @@ def epoch_notes(notes: Sequence[str | None], seed: int, epoch: int, dropout: flo
     return [None if note is not None and draw < dropout else note for note, draw in zip(notes, draws, strict=True)]
 
 
+def paired_batch(micro: Sequence[int], examples: Sequence[Example],
+                 noted: Mapping[int, Example]) -> list[Example]:
+    """A micro-batch of note-free examples, each followed by its noted copy where it has one.
+
+    ``sft.notes_pair``: the note shows the model its own failure, the copy beside it shows the
+    same answer after the prompt evaluation will show. Pairing inside the micro-batch adds
+    sequences, never optimizer steps, so the schedule (and a branch's) is plain SFT's.
+    """
+    batch: list[Example] = []
+    for i in micro:
+        batch.append(examples[i])
+        copy = noted.get(examples[i].index)
+        if copy is not None:
+            batch.append(copy)
+    return batch
+
+
 def epoch_windows(n: int, sc: SFTConfig, epoch: int, world: int, rank: int) -> list[list[list[int]]]:
     """This process's micro-batches of an epoch, grouped into optimizer steps.
 
@@ -336,6 +353,21 @@ class SFTTrainer:
         self.prefix: Any = None
         self._engines: list[Any] = []  # the notes' vLLM engine: started at the first refresh
 
+    def build(self) -> tuple[list[Example], list[int]]:
+        """The examples an epoch is ordered over (with the notes; note-free with
+        ``sft.notes_pair``, whose noted copies :meth:`noted_copies` adds), and those dropped."""
+        sc = self.sc
+        notes = [None] * len(self.demos) if sc.notes_pair else self.notes
+        return build_examples(self.tokenizer, self.prompts, self.demos, notes, sc.max_length, sc.on_truncate)
+
+    def noted_copies(self) -> dict[int, Example]:
+        """``sft.notes_pair``: the noted example of each demo that has a note, by demo index."""
+        if not (self.sc.failure_notes and self.sc.notes_pair) or not any(n is not None for n in self.notes):
+            return {}
+        noted, _ = build_examples(self.tokenizer, self.prompts, self.demos, self.notes,
+                                  self.sc.max_length, "drop")
+        return {e.index: e for e in noted if self.notes[e.index] is not None}
+
     # -- checkpoints -----------------------------------------------------------------
 
     def restore(self, path: Path) -> dict:
@@ -346,8 +378,7 @@ class SFTTrainer:
             "(different sft.lora_r / target_modules or model?)"))
         self.step, self.epoch, self.window = int(state["step"]), int(state["epoch"]), int(state["window"])
         self.notes = list(state["notes"])
-        self.examples, self.dropped = build_examples(self.tokenizer, self.prompts, self.demos, self.notes,
-                                                     sc.max_length, sc.on_truncate)
+        self.examples, self.dropped = self.build()
         return state
 
     def resume(self) -> Path | None:
@@ -423,8 +454,7 @@ class SFTTrainer:
             accelerator.print(f"notes {when}: parse {stats['parse_pct']:.0f}%, "
                               f"success {stats['success_pct']:.0f}%, mix {stats['mix']} "
                               f"({stats['seconds']:.0f} s)")
-        new_examples, self.dropped = build_examples(self.tokenizer, self.prompts, self.demos, self.notes,
-                                                    sc.max_length, sc.on_truncate)
+        new_examples, self.dropped = self.build()
         self.dropped_by_epoch[str(after_epoch + 1)] = self.dropped
         return new_examples
 
@@ -512,11 +542,12 @@ class SFTTrainer:
                                                   epoch_notes(self.notes, sc.seed, epoch, sc.notes_dropout),
                                                   sc.max_length, sc.on_truncate)
             examples = self.examples
+            noted = self.noted_copies()
             windows = epoch_windows(len(examples), sc, epoch, world, self.rank)
             if prefix is not None:  # the frozen layers' states of this epoch's sequences, once
                 t_cache, before = time.perf_counter(), prefix.computed
                 with accelerator.autocast():
-                    prefix.prepare([e.input_ids for e in examples])
+                    prefix.prepare([e.input_ids for e in [*examples, *noted.values()]])
                 if prefix.computed > before and main:
                     accelerator.print(f"sft: frozen layers 0-{prefix.first - 1} cached for "
                                       f"{prefix.computed - before} sequences "
@@ -525,7 +556,7 @@ class SFTTrainer:
                 if sc.max_steps is not None and self.step >= sc.max_steps:
                     break
                 t0 = time.perf_counter()
-                batches = [[examples[i] for i in micro] for micro in windows[self.window]]
+                batches = [paired_batch(micro, examples, noted) for micro in windows[self.window]]
                 done = self.optimizer_step(batches)
                 n_labels, loss = done["n_labels"], done["loss_sum"] / max(1, done["n_labels"])
                 self.step += 1

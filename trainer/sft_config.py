@@ -111,6 +111,11 @@ class SFTConfig(LoRAFields):
                                    "each epoch, train each noted example without its note with "
                                    "this probability (0: the paper; the notes select the failed, "
                                    "mostly long answers, and evaluation shows no note)")
+    notes_pair: bool = setting(False,
+                               "true: each noted example trains in the same micro-batch as its "
+                               "note-free copy (the prompt evaluation shows), so the optimizer "
+                               "steps and the schedule stay those of plain SFT; false: a noted "
+                               "example replaces its note-free copy (the paper)")
     checkpoint_every: int = setting(0,
                                     "also checkpoint every N optimizer steps (0: at the end of "
                                     "each epoch only)")
@@ -147,6 +152,8 @@ class SFTConfig(LoRAFields):
             (self.notes_batch_size >= 1, "notes_batch_size", "must be >= 1"),
             (self.notes_every >= 1, "notes_every", "must be >= 1 (1: after every epoch)"),
             (0 <= self.notes_dropout < 1, "notes_dropout", "must be in [0, 1) (0: every note shown)"),
+            (not (self.notes_pair and self.notes_dropout > 0), "notes_pair",
+             "pairs keep every note and its note-free copy: leave sft.notes_dropout at 0"),
             ((self.branch_from is None) == (self.branch_epoch is None), "branch_epoch",
              "sft.branch_from=RUN and sft.branch_epoch=E go together"),
             (self.branch_epoch is None or self.branch_epoch >= 1, "branch_epoch", "must be >= 1"),

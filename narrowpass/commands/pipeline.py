@@ -202,7 +202,9 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
         stages.append(Stage("failure-driven SFT", [
             [*sft_common, f"out={fd_dir}", "sft.failure_notes=true",
              f"sft.notes_max_prompts={int(cfg.fd_note_prompts)}", f"sft.notes_every={int(cfg.fd_notes_every)}",
-             f"sft.notes_dropout={float(cfg.fd_notes_dropout)}",
+             # pairs keep every note beside its note-free copy: dropout has nothing to drop
+             f"sft.notes_dropout={0.0 if cfg.fd_notes_pair else float(cfg.fd_notes_dropout)}",
+             *(["sft.notes_pair=true"] if cfg.fd_notes_pair else []),
              *([] if cfg.fd_notes_feasible else ["sft.notes_feasible=false"]), *shared],
             *rows("fd-sft", [*llm, f"model.adapter={fd_dir / 'adapter'}"])]))
         adapters["fd-sft"] = fd_dir / "adapter"

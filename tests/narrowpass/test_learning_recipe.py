@@ -148,7 +148,11 @@ def test_stage_options(tmp_path, monkeypatch):
         pipeline_mod.pipeline_stages(small(tmp_path, "guided_rows=[expert]"))
     stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "fd_notes_feasible=false"))
     fd = next(c for s in stages for c in s.commands if "sft.failure_notes=true" in c)
-    assert "sft.notes_feasible=false" in fd
+    assert "sft.notes_feasible=false" in fd and "sft.notes_dropout=0.5" in fd
+    assert not any(a.startswith("sft.notes_pair") for a in fd)  # the default command line is unchanged
+    stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "fd_notes_pair=true"))
+    fd = next(c for s in stages for c in s.commands if "sft.failure_notes=true" in c)
+    assert "sft.notes_pair=true" in fd and "sft.notes_dropout=0.0" in fd
     assert list(adapters) == ["sft"]
     with pytest.raises(UsageError, match="fd_branch_epoch=4"):
         pipeline_mod.pipeline_stages(small(tmp_path, "fd_branch_epoch=4"))

@@ -406,3 +406,38 @@ def test_notes_dropout_drops_a_seeded_share_of_the_notes_each_epoch(files, tmp_p
     assert result.finished
     with pytest.raises(SFTError, match="sft.notes_dropout=1.0: must be in"):
         SFTConfig.from_cfg({"notes_dropout": 1.0})
+
+
+def test_notes_pair_trains_each_noted_example_beside_its_note_free_copy(files, tmp_path):
+    """sft.notes_pair: the noted copy joins its note-free example's micro-batch, so an epoch
+    with notes trains more sequences in exactly plain SFT's optimizer steps."""
+    from trainer.sft import paired_batch
+    from trainer.sft_data import Example
+
+    plain_ex = [Example(i, [1, 2], [3 + i]) for i in range(4)]
+    noted = {2: Example(2, [9, 1, 2], [5])}
+    assert paired_batch([3, 2, 0], plain_ex, noted) == [plain_ex[3], plain_ex[2], noted[2], plain_ex[0]]
+    assert paired_batch([1], plain_ex, {}) == [plain_ex[1]]
+
+    extra = ("sft.epochs=2", "sft.failure_notes=true", "sft.notes_max_prompts=2")
+    ref = train(sft_cfg(files, tmp_path / "ref", *extra))
+    run = train(sft_cfg(files, tmp_path / "pair", *extra, "sft.notes_pair=true"))
+    assert run.finished and run.step == ref.step  # the same optimizer steps
+    stats = json.loads((tmp_path / "pair" / "notes" / "stats.json").read_text())
+    assert stats and stats[0]["epoch"] == 0
+
+    def tokens_by_epoch(path):
+        lines = (path / "log.csv").read_text().splitlines()
+        cols = lines[0].split(",")
+        rows = [dict(zip(cols, r.split(","), strict=True)) for r in lines[1:]]
+        out: dict[int, int] = {}
+        for r in rows:
+            out[int(float(r["epoch"]))] = out.get(int(float(r["epoch"])), 0) + int(float(r["tokens"]))
+        return out
+
+    pair, ref_tokens = tokens_by_epoch(tmp_path / "pair"), tokens_by_epoch(tmp_path / "ref")
+    assert pair[0] == ref_tokens[0]  # no notes yet: the same sequences
+    # epoch 1: every sequence of epoch 0 again (note-free) plus the noted copies of the 2 refreshed prompts
+    assert pair[1] > pair[0]
+    with pytest.raises(SFTError, match="sft.notes_pair=True: pairs keep every note"):
+        SFTConfig.from_cfg({"notes_pair": True, "notes_dropout": 0.5})
