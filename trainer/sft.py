@@ -372,7 +372,6 @@ class SFTTrainer:
 
     def restore(self, path: Path) -> dict:
         """Weights, optimizer, scheduler and RNG from checkpoint ``path``; its state."""
-        sc = self.sc
         state = self.engine.load_checkpoint(path, self.unwrapped, SFTError(
             "resume: the checkpoint's LoRA parameters do not match this run's "
             "(different sft.lora_r / target_modules or model?)"))
