@@ -54,6 +54,19 @@ class GuidedConfig:
                               ("top_p", 0 < self.top_p <= 1, "in (0, 1]"), ("top_k", self.top_k >= 0, ">= 0")):
             if not ok:
                 raise GuidedError(f"decoding.{key}={getattr(self, key)!r}: must be {want}")
+        if self.beam > self.n:
+            raise GuidedError(f"decoding.beam={self.beam}: must be <= decoding.n={self.n} (a level keeps "
+                              "at most the blocks one prefix samples)")
+
+    def check_scene(self, scene: Scene) -> None:
+        """A search needs one block per opening at least: refused, naming the setting or scene."""
+        n_open = len(scene.openings)
+        if n_open == 0:
+            raise GuidedError(f"scene {scene.id}: no openings (decoding=guided searches one block per "
+                              "opening; use decoding=plain)")
+        if self.budget < n_open:
+            raise GuidedError(f"decoding.budget={self.budget}: smaller than one block per opening "
+                              f"(scene {scene.id} has {n_open})")
 
     @classmethod
     def from_cfg(cls, cfg: Mapping[str, Any] | None) -> GuidedConfig:
@@ -140,6 +153,7 @@ class GuidedDecoder:
         samples."""
         t0 = time.perf_counter()
         cfg, k = self.cfg, scene.waypoints_per_opening
+        cfg.check_scene(scene)
         n_open = len(scene.openings)
         messages = self.prompts.messages(scene, note)
         beams = [Candidate(HEADER + "\n")]

@@ -59,6 +59,13 @@ def cmd_eval(overrides: Sequence[str]) -> None:
     scenes = load_eval_scenes(cfg.scenes, settings.limit)
     plain = OmegaConf.to_container(cfg, resolve=True)
     name = str(cfg.policy.name)
+    decoding = plain.get("decoding") or {}
+    if name == "llm" and decoding.get("name") == "guided":  # refused before a model loads
+        from lmpolicy.guided import GuidedConfig
+
+        guided = GuidedConfig.from_cfg(decoding)
+        for scene in scenes:
+            guided.check_scene(scene)
     card = None
     if name == "llm":  # an adapter is scored with the prompt and base it was trained with
         from lmpolicy.adapter_card import apply_card, read_card

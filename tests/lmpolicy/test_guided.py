@@ -85,9 +85,10 @@ def test_without_a_feasible_block_it_spends_the_level_budget_and_answers_anyway(
 
 
 @settings(max_examples=25, deadline=None)
-@given(n=st.integers(1, 6), beam=st.integers(1, 3), budget=st.integers(1, 40), seed=st.integers(0, 99))
+@given(n=st.integers(1, 6), beam=st.integers(1, 3), budget=st.integers(2, 40), seed=st.integers(0, 99))
 def test_the_budget_is_never_exceeded(n, beam, budget, seed):
     rng = random.Random(seed)
+    beam = min(beam, n)
 
     class FakePlans:  # feasibility by coin flip: the search logic alone
         def score_groups(self, groups, to_goal=True):
@@ -99,10 +100,9 @@ def test_the_budget_is_never_exceeded(n, beam, budget, seed):
     sample = Planted(lambda *_: True)
     got = GuidedDecoder(GuidedConfig(n=n, beam=beam, budget=budget), PromptBuilder(), fake,
                         sample=sample).solve(SCENE)
-    assert got.blocks_sampled == sum(c[1] for c in sample.calls) <= max(budget, len(SCENE.openings))
+    assert got.blocks_sampled == sum(c[1] for c in sample.calls) <= budget
     assert all(c[1] <= n for c in sample.calls)
-    if budget >= len(SCENE.openings):
-        assert parse_waypoints(got.text, len(GOOD)).ok  # every level got a block
+    assert parse_waypoints(got.text, len(GOOD)).ok  # every level got a block
 
 
 def test_bad_settings_name_the_setting():
@@ -110,6 +110,13 @@ def test_bad_settings_name_the_setting():
         GuidedConfig(beam=0)
     with pytest.raises(GuidedError, match="decoding.temperature"):
         GuidedConfig.from_cfg({"name": "guided", "temperature": 0})
+    with pytest.raises(GuidedError, match=r"decoding.beam=3: must be <= decoding.n=2"):
+        GuidedConfig(n=2, beam=3)
+    with pytest.raises(GuidedError, match=r"decoding.budget=1: smaller than one block per opening"):
+        decoder(None, Planted(lambda *_: True), n=1, beam=1, budget=1).solve(SCENE)  # 2 openings
+    bare = SCENE.model_copy(update={"openings": []})
+    with pytest.raises(GuidedError, match="no openings"):
+        decoder(None, Planted(lambda *_: True)).solve(bare)
 
 
 def test_the_tiny_model_searches_end_to_end(scorer):
@@ -151,3 +158,8 @@ def test_eval_decoding_guided_is_a_row_of_its_own(tmp_path):
     assert metrics["tokens_per_scene"] > 0
     with pytest.raises(Exception, match="decoding"):
         cmd_eval(["policy=llm", "model=tiny", "decoding=beam", f"scenes={scenes}", f"out={tmp_path / 'x'}"])
+    from narrowpass.cli import main
+
+    assert main(["eval", "policy=llm", "model=tiny", "decoding=guided", "decoding.budget=1",
+                 f"scenes={scenes}", f"out={tmp_path / 'y'}"]) == 2  # one line, before the model loads
+    assert not (tmp_path / "y").exists()

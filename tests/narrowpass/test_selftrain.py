@@ -44,7 +44,7 @@ def setup(tmp_path, monkeypatch):
     args = [f"data={tmp_path / 'train.jsonl'}", f"adapter={tmp_path / 'start'}", f"out={tmp_path / 'st'}",
             f"val={tmp_path / 'val.jsonl'}", "scenes_per_round=1", "guided_budget=2", "llm_engine=hf",
             "llm_prompt=null", "model_overrides=['model=tiny']", "sft_preset=default", "sft_epochs=1",
-            "guided_overrides=['decoding.n=1','generation.max_new_tokens=auto','generation.tokens_per_row=6',"
+            "guided_overrides=['decoding.n=1','decoding.beam=1','generation.max_new_tokens=auto','generation.tokens_per_row=6',"
             "'generation.margin_tokens=2']", "sft_overrides=['sft.progress=false']"]
     return tmp_path, args, ran
 
