@@ -21,6 +21,7 @@ model_overrides: []         # model settings of every model step (SFT, GRPO, row
 threads: 2                  # torch threads of every evaluation and pass@k process (the steps run one at a time)
 planners: [straight, opening_centres, opening_best_heading, prm_subgoal, certificate]  # planners and heuristics on every held-out and validation scene (certificate: the expert's stored plan, scored; `baselines` would clash with the group of that name)
 base_row: true              # evaluate the untrained base model too
+held_out: true              # false: a lever screen: every row, pass@k and guided row on the validation scenes only, no GRPO curve (the table needs true)
 curriculum_easy: 0          # curriculum: first SFT on this many demonstrations of easy scenes (conf/scene_ranges/easy.yaml, seed seed_train + 1), then SFT on the train set from that adapter (0: no curriculum)
 curriculum_epochs: 2        # epochs of the easy SFT
 sft_preset: cpu             # sft=<preset> of both SFT runs (conf/sft/)

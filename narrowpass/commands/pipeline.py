@@ -157,9 +157,12 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
     figures = f"eval.figures={int(cfg.figures)}"
     threads = f"eval.threads={int(cfg.threads)}"
 
+    held_out = bool(cfg.held_out)  # false: a lever screen, every row on the validation scenes only
+    probe = lay.held_out_id if held_out else lay.val  # the scenes of the curve, guided rows and pass@k
+
     def rows(label: str, extra: list[str], *, val: bool = True) -> list[list[str]]:
         out = [["eval", *extra, f"scenes={lay.held_out}", f"out={lay.eval}", f"eval.label={label}", figures,
-                threads]]
+                threads]] if held_out else []
         if val:
             out.append(["eval", *extra, f"scenes={lay.val}", f"out={lay.eval_val}", f"eval.label={label}",
                         "eval.figures=0", threads])
@@ -215,7 +218,7 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
         checkpoints = ([f"grpo.checkpoint_every={every}", f"grpo.checkpoint_keep={steps // every + 1}"]
                        if every else [])
         curve: list = []
-        for step in curve_steps(cfg):
+        for step in (curve_steps(cfg) if held_out else []):
             target = lay.curve_adapters / f"step-{step:04d}"
             curve.append(lambda s=step, t=target: _export_checkpoint(grpo_dir, last, s, t))
             curve.append(["eval", *llm, f"model.adapter={target}", f"scenes={lay.held_out_id}",
@@ -235,7 +238,8 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
     if guided:
         stages.append(Stage("guided decoding", [
             ["eval", *llm, f"model.adapter={adapters[label]}", "decoding=guided",
-             f"decoding.budget={int(cfg.guided_budget)}", f"scenes={lay.held_out_id}", f"out={lay.eval}",
+             f"decoding.budget={int(cfg.guided_budget)}", f"scenes={probe}",
+             f"out={lay.eval if held_out else lay.eval_val}",
              f"eval.label={label}+guided", f"eval.limit={int(cfg.guided_scenes)}", "eval.figures=0", threads]
             for label in guided]))
     if int(cfg.pass_at_k_n) > 0:
@@ -245,7 +249,7 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
             if label not in cfg.pass_at_k_rows:
                 continue
             passk.append(["python", "-m", "narrowpass.eval.pass_at_k", "--adapter", str(adapter),
-                          "--scenes", str(lay.held_out_id), "--n", str(int(cfg.pass_at_k_n)), "--k", *ks,
+                          "--scenes", str(probe), "--n", str(int(cfg.pass_at_k_n)), "--k", *ks,
                           "--temperature", str(float(cfg.pass_at_k_temperature)),
                           "--limit", str(int(cfg.pass_at_k_scenes)), "--threads", str(int(cfg.threads)),
                           "--engine", engine, "--out", str(lay.passk / f"{label}.json"),
@@ -288,7 +292,7 @@ def cmd_pipeline(overrides) -> Path:
     log = StageLog(out / "stages.json")
 
     def report() -> None:
-        path = write_report(out, plain, [s.name for s in stages], curve_steps(cfg))
+        path = write_report(out, plain, [s.name for s in stages], curve_steps(cfg) if cfg.held_out else [])
         if cfg.report_copy:
             copy = Path(str(cfg.report_copy))
             copy.parent.mkdir(parents=True, exist_ok=True)

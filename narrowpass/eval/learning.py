@@ -193,6 +193,9 @@ def write_report(out: Path, cfg: Mapping, stage_names: Sequence[str], curve: Seq
              "", f"Held-out scenes: {cfg.get('n_eval_id')} ID + {cfg.get('n_eval_ood')} OOD "
              f"(seeds {cfg.get('seed_eval_id')} / {cfg.get('seed_eval_ood')}); {cfg.get('n_train')} training "
              f"demonstrations; model rows greedy, prompt={cfg.get('llm_prompt')}.", ""]
+    if cfg.get("held_out") is False:
+        parts += ["Lever screen (`held_out=false`): every row, pass@k and guided row is on the validation "
+                  "scenes; no held-out number comes from this run.", ""]
     if held_out:
         parts += ["## Held-out", "", markdown_table(held_out)]
     if val:

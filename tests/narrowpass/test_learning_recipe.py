@@ -154,6 +154,12 @@ def test_stage_options(tmp_path, monkeypatch):
     fd = next(c for s in stages for c in s.commands if "sft.failure_notes=true" in c)
     assert "sft.notes_pair=true" in fd and "sft.notes_dropout=0.0" in fd
     assert list(adapters) == ["sft"]
+    stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "held_out=false"))
+    evals = [c for s in stages for c in s.commands if isinstance(c, list) and c[0] == "eval"]
+    assert evals and all(f"scenes={tmp_path / 'data' / 'val' / 'eval_id.jsonl'}" in c for c in evals)
+    passk = [c for s in stages for c in s.commands if isinstance(c, list) and c[0] == "python"]
+    assert passk and all(str(tmp_path / "data" / "val" / "eval_id.jsonl") in c for c in passk)
+    assert not any(c for c in evals if any(a.startswith("eval.label=grpo@") for a in c))  # no held-out curve
     with pytest.raises(UsageError, match="fd_branch_epoch=4"):
         pipeline_mod.pipeline_stages(small(tmp_path, "fd_branch_epoch=4"))
     with pytest.raises(UsageError, match="must all differ"):
