@@ -57,7 +57,7 @@ import torch
 from geomjax.config import check_fields, plain_config
 from geomjax.errors import UserError
 from geomjax.scene import Scene, parse_scene
-from geomjax.scoring import ScoringConfig, progress_reward
+from geomjax.scoring import ScoringConfig, openings_passed, progress_reward
 from lmpolicy.model_config import GenerationConfig
 from lmpolicy.sampling import sample_batch, task_generator, task_seed
 from rollout_workers.types import AdapterWeights, RolloutGroup, RolloutTask, tensors_digest
@@ -180,17 +180,24 @@ def lora_state(model: Any) -> dict[str, torch.Tensor]:
     return dict(get_peft_model_state_dict(model))
 
 
-def compact_score(answer: Any) -> dict:
+def compact_score(answer: Any, scene: Any = None) -> dict:
     """The verdict fields a learner logs per completion (RolloutGroup.scores).
 
     ``first_index`` is the first failing waypoint (index into [start, w1..wn, goal]),
-    None when feasible or when there was nothing to verify.
+    None when feasible or when there was nothing to verify. With the scene: ``passed``
+    (openings got through before it, 0 unparsed), ``openings`` and ``per_opening`` (K),
+    which ``grpo.block_credit`` turns into per-block advantages.
     """
     verdict = answer.verdict
-    return {"parse_ok": bool(answer.parse_ok), "parse_reason": answer.parse_reason,
-            "violation": answer.violation,
-            "first_index": None if verdict is None else verdict.get("first_fail_waypoint"),
-            "feasible": bool(answer.feasible), "reward": float(answer.reward)}
+    out = {"parse_ok": bool(answer.parse_ok), "parse_reason": answer.parse_reason,
+           "violation": answer.violation,
+           "first_index": None if verdict is None else verdict.get("first_fail_waypoint"),
+           "feasible": bool(answer.feasible), "reward": float(answer.reward)}
+    if scene is not None:
+        n_open, k = len(scene.openings), scene.waypoints_per_opening
+        out.update({"passed": int(openings_passed(verdict, n_open, k) or 0) if answer.parse_ok else 0,
+                    "openings": n_open, "per_opening": k})
+    return out
 
 
 @contextlib.contextmanager
@@ -466,7 +473,7 @@ class RolloutWorker:
             w = self.spec.progress_weight
             rewards = [[progress_reward(a.reward, a.verdict, len(scene.openings), scene.waypoints_per_opening, w)
                         for a in answers] for scene, answers in zip(scenes, scored, strict=True)]
-        scores = [[compact_score(a) for a in answers] for answers in scored]
+        scores = [[compact_score(a, scene) for a in answers] for scene, answers in zip(scenes, scored, strict=True)]
         return rewards, scores, time.perf_counter() - start
 
     def _decode(self, ids: Sequence[int], stops: set[int]) -> str:

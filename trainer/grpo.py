@@ -63,12 +63,15 @@ import torch
 from lmpolicy.adapter_card import write_card
 from rollout_workers.types import AdapterWeights, RolloutGroup, RolloutTask
 from trainer.engine import TrainingEngine, epoch_order, freeze_base, plain
-from trainer.grpo_algos import group_advantages, k3_kl, policy_loss
+from trainer.grpo_algos import block_advantages, group_advantages, k3_kl, policy_loss
 from trainer.grpo_batch import (
     VIOLATIONS,
+    BlockCredit,
     Row,
     batch_rows,
     collate_rows,
+    openings_passed_matrix,
+    token_lines,
     completion_logprobs,
     group_metrics,
     micro_weight,
@@ -364,6 +367,11 @@ class GRPOTrainer:
         gen = {"max_new_tokens": self.gc.max_new_tokens}
         return max(max_new_tokens_for(self.tokenizer, t.expected_rows, gen) for t in tasks)
 
+    def token_lines(self, ids: Sequence[int]) -> list[int]:
+        """The answer line of each completion token (grpo.block_credit)."""
+        return token_lines(lambda piece: self.tokenizer.decode(piece, skip_special_tokens=False,
+                                                               clean_up_tokenization_spaces=False), ids)
+
     def loss_rows(self, rows: Sequence[Row]) -> list[Row]:
         """The rows that need a forward and backward this update.
 
@@ -375,7 +383,7 @@ class GRPOTrainer:
         """
         gc = self.gc
         kl_inert = gc.beta_kl == 0 or (self._at_reference and gc.num_iterations == 1)
-        return [r for r in rows if r.advantage != 0.0] if kl_inert else list(rows)
+        return [r for r in rows if r.moves] if kl_inert else list(rows)
 
     def learn(self, groups: Sequence[RolloutGroup], max_completion_length: int | None = None) -> dict[str, float]:
         """One GRPO update (``num_iterations`` optimizer steps) on ``groups``; metrics.
@@ -393,12 +401,17 @@ class GRPOTrainer:
         t0 = time.perf_counter()
         rewards = torch.tensor([list(g.rewards) for g in groups], dtype=torch.float64)
         adv = group_advantages(rewards, gc.scale_rewards, gc.adv_eps, gc.zero_std_groups)
-        rows = batch_rows(groups, adv, mask_truncated=gc.mask_truncated_completions)
+        credit = None
+        if gc.block_credit > 0:  # per-opening credit from each answer's first failing waypoint
+            passed, n_blocks = openings_passed_matrix(groups)
+            credit = BlockCredit(block_advantages(passed, n_blocks, gc.scale_rewards, gc.adv_eps),
+                                 gc.block_credit, self.token_lines)
+        rows = batch_rows(groups, adv, mask_truncated=gc.mask_truncated_completions, credit=credit)
         metrics: dict[str, float] = {"groups_kept": int(adv.keep.sum()), "version_lag": lag}
         # Nothing to learn: every group dropped, or every advantage 0 while the KL term has
         # no gradient either (beta 0, or the policy still IS the reference: the k3 KL's
         # gradient vanishes there). The adapter and its version stay; no sync follows.
-        no_signal = all(r.advantage == 0.0 for r in rows) and (gc.beta_kl == 0 or self._at_reference)
+        no_signal = not any(r.moves for r in rows) and (gc.beta_kl == 0 or self._at_reference)
         if not rows or no_signal:
             metrics.update({"loss": 0.0, "kl": 0.0 if self._at_reference else float("nan"),
                             "entropy": float("nan"),

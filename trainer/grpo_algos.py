@@ -97,6 +97,47 @@ def group_advantages(rewards: torch.Tensor, scale_rewards: str = "group", eps: f
     return Advantages(values=values, keep=keep, zero_std=zero)
 
 
+def block_advantages(passed: torch.Tensor, n_blocks: int, scale_rewards: str = "group",
+                     eps: float = 1e-4) -> torch.Tensor:
+    """(prompts, G, n_blocks) per-opening advantages from the openings each answer passed.
+
+    Block b of completion g is verified (1) when g got through more than b openings before
+    its first failing waypoint, else 0. Each (prompt, block) column of G indicators is made
+    group-relative like the scalar reward (same ``scale_rewards``; a column with no spread
+    gets 0), so a block is credited only against the other answers' same block: the rows
+    that passed opening b where its siblings failed are pushed up, whatever came after.
+    """
+    if passed.ndim != 2:
+        raise ValueError(f"passed must be (prompts, G), got shape {tuple(passed.shape)}")
+    if n_blocks < 1:
+        raise ValueError(f"n_blocks={n_blocks}: must be >= 1")
+    p, g = passed.shape
+    verified = (passed.to(torch.int64)[..., None] > torch.arange(n_blocks)).to(torch.float64)  # (P, G, B)
+    columns = verified.permute(0, 2, 1).reshape(p * n_blocks, g)
+    values = group_advantages(columns, scale_rewards, eps).values
+    return values.reshape(p, n_blocks, g).permute(0, 2, 1)
+
+
+def token_advantages(lines: list[int], sequence: float, blocks: torch.Tensor | list[float],
+                     per_opening: int, weight: float) -> list[float]:
+    """Per completion token: ``(1 - weight) A + weight A_block`` for the block its row is in.
+
+    ``lines[t]``: the answer line token t is on (0 the header, i >= 1 row i); rows
+    (b K + 1 .. (b + 1) K) are block b; tokens past the last block (the end of turn) belong
+    to it. Header tokens keep the sequence advantage A.
+    """
+    blocks = [float(b) for b in blocks]
+    last = len(blocks) - 1
+    out = []
+    for line in lines:
+        if line <= 0:
+            out.append(float(sequence))
+            continue
+        b = min((line - 1) // max(1, per_opening), last)
+        out.append((1.0 - weight) * float(sequence) + weight * blocks[b])
+    return out
+
+
 def k3_kl(logp: torch.Tensor, ref_logp: torch.Tensor) -> torch.Tensor:
     """Per-token k3 estimator of KL(p || p_ref) (Schulman 2020): exp(d) - d - 1, d = ref - logp.
 
@@ -145,14 +186,15 @@ def policy_loss(logp: torch.Tensor, old_logp: torch.Tensor, advantages: torch.Te
 
     logp / old_logp / ref_logp: (B, T) per-token log-probs of the sampled tokens under the
     policy being trained, the policy that sampled them, and the frozen SFT reference;
-    advantages: (B,); mask: (B, T), 1 on completion tokens. per-token loss
+    advantages: (B,), or (B, T) per token (``grpo.block_credit``); mask: (B, T), 1 on completion tokens. per-token loss
     = -min(r A, clip(r, 1 - epsilon, 1 + epsilon_high) A) + beta * KL_t.
     """
     if loss_type not in LOSS_AGGREGATIONS:
         raise ValueError(f"loss_type={loss_type!r}: one of {', '.join(LOSS_AGGREGATIONS)}")
     hi = epsilon if epsilon_high is None else epsilon_high
     mask = mask.to(logp.dtype)
-    adv = advantages.to(logp.dtype)[:, None]
+    adv = advantages.to(logp.dtype)
+    adv = adv[:, None] if adv.ndim == 1 else adv  # (B,): one per completion; (B, T): per token
     ratio = torch.exp(logp - old_logp)
     clipped = torch.clamp(ratio, 1 - epsilon, 1 + hi)
     per_token = -torch.min(ratio * adv, clipped * adv)

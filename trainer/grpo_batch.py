@@ -4,7 +4,7 @@ per-token log-probs, the micro-batch weights and the statistics of the groups (w
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,11 +26,50 @@ class Row:
     completion_ids: list[int]
     sampler_logprobs: list[float]
     advantage: float
+    token_advantages: list[float] | None = None  # grpo.block_credit: one per completion token
+
+    @property
+    def moves(self) -> bool:
+        """Whether the surrogate has a gradient on this row (some advantage is not 0)."""
+        if self.token_advantages is not None:
+            return any(a != 0.0 for a in self.token_advantages)
+        return self.advantage != 0.0
 
 
-def batch_rows(groups: Sequence[RolloutGroup], advantages: Any, *, mask_truncated: bool = False) -> list[Row]:
+@dataclass(frozen=True)
+class BlockCredit:
+    """``grpo.block_credit``: per-opening advantages (prompts, G, blocks), their weight, and the
+    answer line of each completion token (``token_lines``)."""
+
+    values: Any
+    weight: float
+    token_lines: Callable[[Sequence[int]], list[int]]
+
+
+def openings_passed_matrix(groups: Sequence[RolloutGroup]) -> tuple[torch.Tensor, int]:
+    """(prompts, G) openings passed before the first failing waypoint (the worker's
+    ``passed`` score, 0 unparsed), and the most openings of any prompt."""
+    passed = torch.tensor([[int(s.get("passed") or 0) for s in g.scores] for g in groups], dtype=torch.int64)
+    most = max((int(s.get("openings") or 1) for g in groups for s in g.scores), default=1)
+    return passed, max(1, most)
+
+
+def token_lines(decode: Callable[[list[int]], str], ids: Sequence[int]) -> list[int]:
+    """The answer line each token is on: line breaks in the tokens before it (0: the header)."""
+    out, line = [], 0
+    for i in ids:
+        out.append(line)
+        line += decode([int(i)]).count("\n")
+    return out
+
+
+def batch_rows(groups: Sequence[RolloutGroup], advantages: Any, *, mask_truncated: bool = False,
+               credit: BlockCredit | None = None) -> list[Row]:
     """The completions that enter the loss: kept groups, non-empty completions (and, with
-    ``mask_truncated``, only finished ones), with their group-relative advantages."""
+    ``mask_truncated``, only finished ones), with their group-relative advantages (and, with
+    ``credit``, per-token advantages mixing in each block's own)."""
+    from trainer.grpo_algos import token_advantages
+
     rows = []
     for k, g in enumerate(groups):
         if not bool(advantages.keep[k]):
@@ -38,8 +77,15 @@ def batch_rows(groups: Sequence[RolloutGroup], advantages: Any, *, mask_truncate
         for j in range(g.group_size):
             if not g.completion_ids[j] or (mask_truncated and not g.finished[j]):
                 continue
+            a = float(advantages.values[k, j])
+            per_token = None
+            if credit is not None:
+                k_rows = int(g.scores[j].get("per_opening") or 1)
+                n_open = int(g.scores[j].get("openings") or 1)
+                per_token = token_advantages(credit.token_lines(g.completion_ids[j]), a,
+                                             credit.values[k, j, :n_open].tolist(), k_rows, credit.weight)
             rows.append(Row(list(g.prompt_ids), list(g.completion_ids[j]),
-                            list(g.sampling_logprobs[j]), float(advantages.values[k, j])))
+                            list(g.sampling_logprobs[j]), a, per_token))
     return rows
 
 
@@ -56,6 +102,9 @@ def collate_rows(rows: Sequence[Row], pad_id: int, device: torch.device) -> dict
         cmask.append([1.0] * lc + [0.0] * (t_width - lc))
         sampler.append(r.sampler_logprobs + [0.0] * (t_width - lc))
         adv.append(r.advantage)
+    if any(r.token_advantages is not None for r in rows):  # (B, T): per token
+        adv = [(r.token_advantages if r.token_advantages is not None else [r.advantage] * len(r.completion_ids))
+               + [0.0] * (t_width - len(r.completion_ids)) for r in rows]
     attention = torch.tensor(attn, device=device)
     return {"input_ids": torch.tensor(ids, device=device), "attention_mask": attention,
             "position_ids": (attention.cumsum(-1) - 1).clamp(min=0),

@@ -73,6 +73,11 @@ class GRPOConfig:
     num_iterations: int = setting(1,
                                   "TRL num_iterations (PPO epochs): updates per rollout batch (> "
                                   "1: ratio and clipping act)")
+    block_credit: float = setting(0.0,
+                                  "per-opening credit w (issue 20): each token's advantage is (1 - w) "
+                                  "A + w A_block, A_block the group-relative advantage of 'this "
+                                  "answer got through opening b' for the block (K rows) the token "
+                                  "is in; 0: the paper's one advantage per answer")
     zero_std_groups: str = setting("keep",
                                    "groups whose G rewards are equal: keep (advantage 0, KL still "
                                    "acts) | drop (DAPO filter)")
@@ -146,6 +151,7 @@ class GRPOConfig:
             (self.epsilon_high is None or self.epsilon_high > 0, "epsilon_high", "null or > 0"),
             (self.scale_rewards in ADVANTAGE_SCALINGS, "scale_rewards", ", ".join(ADVANTAGE_SCALINGS)),
             (self.adv_eps > 0, "adv_eps", "must be > 0"),
+            (0.0 <= self.block_credit <= 1.0, "block_credit", "must be in [0, 1] (0: off)"),
             (self.loss_type in LOSS_AGGREGATIONS, "loss_type", ", ".join(LOSS_AGGREGATIONS)),
             (self.num_iterations >= 1, "num_iterations", "must be >= 1"),
             (self.zero_std_groups in ("keep", "drop"), "zero_std_groups", "keep or drop"),

@@ -184,7 +184,10 @@ def test_scoring_stage_matches_scorer(worker):
     assert scores[0][1]["violation"] is not None and scores[0][1]["first_index"] == 1
     assert scores[0][2] == {"parse_ok": False, "parse_reason": scores[0][2]["parse_reason"],
                             "violation": "unparsed", "first_index": None, "feasible": False,
-                            "reward": 0.0}
+                            "reward": 0.0, "passed": 0, "openings": 1,
+                            "per_opening": scene.waypoints_per_opening}
+    # what grpo.block_credit reads: the openings got through before the first failure
+    assert [s["passed"] for s in scores[0][:2]] == [1, 0]
     assert seconds > 0
 
 

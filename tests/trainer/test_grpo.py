@@ -10,6 +10,7 @@ adapter (random LoRA B, so that it differs from the base model) saved by the
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import asdict
 
@@ -363,3 +364,23 @@ def test_the_in_process_worker_samples_with_the_learners_model(files, tmp_path):
     assert learner.peft.training  # sampling left the learner's modes as they were
     assert not any(m.training for m in learner.peft.modules() if isinstance(m, torch.nn.Dropout))
     learner.close()
+
+
+def test_block_credit_learns_from_the_opening_passed_when_the_rewards_tie(files, tmp_path):
+    """grpo.block_credit: four answers with equal rewards (no scalar signal) of which two got
+    through the first opening: the per-opening advantage alone moves the adapter, and only the
+    first block's tokens (and the end of turn after the last) carry it."""
+    texts = ["x,y,phi\n1.0,1.0,0.0\n2.0,2.0,0.0", "x,y,phi\n1.5,1.0,0.0\n2.0,2.5,0.0",
+             "x,y,phi\n1.0,1.5,0.0\n2.5,2.0,0.0", "x,y,phi\n1.5,1.5,0.0\n2.5,2.5,0.0"]
+    ran = {}
+    for w in (0.0, 0.5):
+        learner = GRPOLearner(grpo_cfg(files, tmp_path / f"w{w}", "grpo.beta_kl=0.0", "grpo.lr=1e-2",
+                                       f"grpo.block_credit={w}"), source=FixedSource())
+        group = dataclasses.replace(_group(learner, texts, [0.2] * 4), scores=[
+            {"parse_ok": True, "feasible": False, "passed": p, "openings": 2, "per_opening": 1} for p in (1, 0, 1, 0)])
+        before = _lora(learner)
+        metrics = learner.learn([group])
+        ran[w] = (metrics["updated"], any(not torch.equal(before[n], t) for n, t in _lora(learner).items()))
+        lines = learner.token_lines(group.completion_ids[0])
+        assert lines[0] == 0 and lines[-1] == 2  # header ... the last row; the end of turn stays on it
+    assert ran[0.0] == (0, False) and ran[0.5] == (1, True)

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trainer.grpo_algos import group_advantages, k3_kl, policy_loss
+from trainer.grpo_algos import block_advantages, group_advantages, k3_kl, policy_loss, token_advantages
 
 R = torch.tensor([[1.0, 0.0, 0.5, 0.5], [0.2, 0.2, 0.2, 0.2]])
 
@@ -108,3 +109,53 @@ def test_selective_logprobs_equal_the_full_log_softmax(batch, length, vocab, sca
     (ours * weights).sum().backward()
     (ref * weights).sum().backward()
     assert torch.allclose(logits.grad, ref_logits.grad, atol=1e-10)
+
+
+# ---- per-opening credit (grpo.block_credit) ------------------------------------------------
+
+def _block_reference(passed: np.ndarray, n_blocks: int, eps: float) -> np.ndarray:
+    """NumPy: per (prompt, block), the G indicators 'passed > b', centred and divided by
+    their population std + eps; a column without spread is 0."""
+    p, g = passed.shape
+    out = np.zeros((p, g, n_blocks))
+    for i in range(p):
+        for b in range(n_blocks):
+            v = (passed[i] > b).astype(float)
+            std = v.std()
+            out[i, :, b] = 0.0 if np.isclose(std, 0.0) else (v - v.mean()) / (std + eps)
+    return out
+
+
+@settings(max_examples=40, deadline=None)
+@given(p=st.integers(1, 4), g=st.integers(1, 6), n_blocks=st.integers(1, 5), seed=st.integers(0, 10**6))
+def test_block_advantages_match_numpy(p, g, n_blocks, seed):
+    passed = np.random.default_rng(seed).integers(0, n_blocks + 1, size=(p, g))
+    got = block_advantages(torch.tensor(passed), n_blocks, "group", 1e-4).numpy()
+    np.testing.assert_allclose(got, _block_reference(passed, n_blocks, 1e-4), atol=1e-9)
+    # blocks past every answer's progress carry nothing
+    assert np.all(got[:, :, passed.max():] == 0.0) if passed.max() < n_blocks else True
+
+
+def test_block_advantages_credit_the_opening_a_sibling_failed():
+    adv = block_advantages(torch.tensor([[2, 1, 0, 2]]), 3)  # two answers passed both openings
+    assert torch.all(adv[0, :, 2] == 0)  # nobody passed a third
+    assert adv[0, 1, 0] > 0 > adv[0, 2, 0]  # answer 1 passed opening 1 where answer 2 failed
+    assert adv[0, 1, 1] < 0 < adv[0, 0, 1]  # ... but not opening 2
+    with pytest.raises(ValueError, match="n_blocks=0"):
+        block_advantages(torch.zeros(1, 2), 0)
+
+
+def test_token_advantages_follow_the_answer_lines():
+    # header (line 0), rows 1-4 with K = 2: blocks 0, 0, 1, 1; the end of turn after row 4
+    lines = [0, 0, 1, 1, 2, 3, 4, 5]
+    got = token_advantages(lines, 1.0, [0.5, -2.0], 2, 0.25)
+    assert got[:2] == [1.0, 1.0]
+    assert got[2:5] == [0.75 + 0.125] * 3 and got[5:] == [0.75 - 0.5] * 3
+    assert token_advantages(lines, 0.3, [9.0, 9.0], 2, 0.0) == [0.3] * len(lines)  # weight 0: the paper's
+
+
+def test_per_token_advantages_reduce_to_the_sequence_loss_when_constant():
+    logp = LOGP.clone().requires_grad_(True)
+    flat = policy_loss(logp, logp.detach(), ADV, MASK, loss_type="sequence_sum")
+    wide = policy_loss(logp, logp.detach(), ADV[:, None].expand_as(LOGP), MASK, loss_type="sequence_sum")
+    assert flat.loss.item() == pytest.approx(wide.loss.item())
