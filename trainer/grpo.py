@@ -70,11 +70,11 @@ from trainer.grpo_batch import (
     Row,
     batch_rows,
     collate_rows,
-    openings_passed_matrix,
-    token_lines,
     completion_logprobs,
     group_metrics,
     micro_weight,
+    openings_passed_matrix,
+    token_lines,
 )
 from trainer.grpo_config import GRPOError
 from trainer.grpo_history import finite_or_none, read_history, run_summary, truncate_jsonl

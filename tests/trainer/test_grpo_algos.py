@@ -10,7 +10,13 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trainer.grpo_algos import block_advantages, group_advantages, k3_kl, policy_loss, token_advantages
+from trainer.grpo_algos import (
+    block_advantages,
+    group_advantages,
+    k3_kl,
+    policy_loss,
+    token_advantages,
+)
 
 R = torch.tensor([[1.0, 0.0, 0.5, 0.5], [0.2, 0.2, 0.2, 0.2]])
 
