@@ -34,6 +34,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                 "densify waypoints: input=cases.jsonl output=dense.jsonl"),
     "demos": ("narrowpass.commands.demos:cmd_demos", "demos_cmd",
               "expert demonstrations and evaluation sets: out=DIR"),
+    "augment": ("narrowpass.commands.augment:cmd_augment", "augment_cmd",
+                "mirror certified demonstrations, each re-verified: data=train.jsonl out=DIR"),
     "plot": ("narrowpass.commands.plot:cmd_plot", "plot_cmd",
              "draw scenes and plans: scenes=FILE.jsonl out=FIG.png"),
     "record": ("narrowpass.commands.record:cmd_record", "record_cmd",

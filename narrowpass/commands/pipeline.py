@@ -46,6 +46,17 @@ def _set_ready(folder: Path, counts: dict[str, int], seeds: dict[str, int]) -> b
             and all(int(have_seeds.get(k, -1)) == v for k, v in seeds.items() if counts.get(k)))
 
 
+def _augmented_ready(folder: Path, transforms: list[str], n: int) -> bool:
+    """Whether ``narrowpass augment`` already mirrored these ``n`` demonstrations this way."""
+    manifest = folder / "manifest.json"
+    try:
+        data = json.loads(manifest.read_text()) if manifest.is_file() else {}
+    except json.JSONDecodeError:
+        return False
+    return data.get("transforms") == transforms and data.get("demonstrations") == n \
+        and (folder / "train.jsonl").is_file()
+
+
 def _mix(eval_dir: Path) -> None:
     mixed = eval_dir / "eval_all.jsonl"
     tmp = mixed.with_suffix(".jsonl.tmp")
@@ -151,6 +162,16 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
     disjoint = {"train": lay.train, "val": lay.val, "held-out": lay.held_out}
     if n_easy > 0:
         disjoint["train-easy"] = lay.data / "train-easy" / "train.jsonl"
+    augment = [str(t) for t in cfg.augment]
+    sft_data = [f"data={lay.train}", f"sft.limit={int(cfg.n_train)}"]
+    if augment:  # mirrored copies of the demonstrations, each verified, train SFT beside them
+        aug_dir = lay.data / "train-aug"
+        sft_data = [f"data={aug_dir / 'train.jsonl'}"]
+        if _augmented_ready(aug_dir, augment, int(cfg.n_train)):
+            print(f"pipeline: data/train-aug is built ({aug_dir / 'manifest.json'} matches); kept", flush=True)
+        else:
+            data_steps.append(["augment", f"data={lay.train}", f"out={aug_dir}",
+                               f"transforms=[{','.join(augment)}]", f"limit={int(cfg.n_train)}"])
     data_steps += [lambda: _mix(lay.data / "eval"), lambda: _check_disjoint(disjoint)]
     stages = [Stage("data", data_steps)]
 
@@ -184,8 +205,8 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
         return stages, adapters
     if cfg.failure_driven and not 0 <= branch < epochs:
         raise UsageError(f"fd_branch_epoch={branch}: 0 (from scratch) or an epoch inside sft_epochs={epochs}")
-    sft_common = ["sft", f"data={lay.train}", f"sft={cfg.sft_preset}", prompt, f"sft.epochs={epochs}",
-                  f"sft.limit={int(cfg.n_train)}", *model, "resume=true", *map(str, cfg.sft_overrides)]
+    sft_common = ["sft", sft_data[0], f"sft={cfg.sft_preset}", prompt, f"sft.epochs={epochs}",
+                  *sft_data[1:], *model, "resume=true", *map(str, cfg.sft_overrides)]
     keep = ([f"sft.checkpoint_keep={epochs - branch + 1}", "sft.save_frozen_cache=true"]
             if cfg.failure_driven and branch else [])
     init: list[str] = []

@@ -154,6 +154,18 @@ def test_stage_options(tmp_path, monkeypatch):
     fd = next(c for s in stages for c in s.commands if "sft.failure_notes=true" in c)
     assert "sft.notes_pair=true" in fd and "sft.notes_dropout=0.0" in fd
     assert list(adapters) == ["sft"]
+    stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "augment=[y,xy]"))
+    aug = tmp_path / "data" / "train-aug"
+    assert ["augment", f"data={tmp_path / 'data' / 'train' / 'train.jsonl'}", f"out={aug}", "transforms=[y,xy]",
+            "limit=4"] in stages[0].commands
+    sfts = [c for s in stages for c in s.commands if isinstance(c, list) and c[0] == "sft"]
+    assert sfts and all(f"data={aug / 'train.jsonl'}" in c and not any(a.startswith("sft.limit") for a in c)
+                        for c in sfts)
+    aug.mkdir(parents=True)
+    (aug / "train.jsonl").write_text("")
+    (aug / "manifest.json").write_text(json.dumps({"transforms": ["y", "xy"], "demonstrations": 4}))
+    stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "augment=[y,xy]"))
+    assert not any(isinstance(c, list) and c[0] == "augment" for c in stages[0].commands)  # built: kept
     stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "held_out=false"))
     evals = [c for s in stages for c in s.commands if isinstance(c, list) and c[0] == "eval"]
     assert evals and all(f"scenes={tmp_path / 'data' / 'val' / 'eval_id.jsonl'}" in c for c in evals)

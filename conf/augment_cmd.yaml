@@ -1,0 +1,11 @@
+# `narrowpass augment data=DIR/train.jsonl out=DIR2`: mirror certified demonstrations (more scene
+# variety at no expert cost); each mirror is densified and verified, and only feasible ones are kept
+defaults:
+  - densify: local     # the connector the mirrored plans must verify under (the demonstrations' own)
+  - runtime: default   # JAX compilation cache (runtime.compile_cache=null: off)
+  - _self_
+data: ???              # a `narrowpass demos` train.jsonl
+out: ???               # folder: train.jsonl (each demonstration, then its feasible mirrors) and manifest.json
+transforms: [y, x, xy] # y: reflect across the horizontal midline; x: across the vertical one, run backwards; xy: both
+limit: null            # the first N demonstrations only (null: all)
+progress: auto         # tqdm progress bar: true, false, or auto (when stderr is a terminal)
