@@ -17,6 +17,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from narrowpass.eval.harness import read_records
 from narrowpass.eval.metrics import group_metrics, markdown_table
 
@@ -53,7 +55,8 @@ def _summary(metrics: Mapping, split: str) -> dict | None:
     if entry is None:
         return None
     keys = ("n", "parse_pct", "success_pct", "success_ci95", "c1_pct", "c2_pct", "c3_pct", "c4_pct",
-            "opening_pass_pct", "reward_mean", "reward_std", "seconds_per_scene")
+            "opening_pass_pct", "reward_mean", "reward_std", "seconds_per_scene", "tokens_per_scene",
+            "blocks_per_scene")
     return {k: entry.get(k) for k in keys}
 
 
@@ -139,20 +142,63 @@ def build_report(out: Path, cfg: Mapping, stage_names: Sequence[str], curve: Seq
             passk[label] = {k: data.get(k) for k in ("n_scenes", "n", "temperature", "pass_at_k",
                                                      "scenes_with_a_success", "scenes_with_a_success_ci95",
                                                      "parse_rate", "outcome_mix", "groups_with_zero_reward_spread",
-                                                     "seconds_generate", "engine")}
+                                                     "seconds_generate", "engine", "tokens_per_sample")}
+            passk[label]["per_scene"] = [{"successes": r.get("successes")} for r in data.get("per_scene") or []]
+    summaries = {label: {"id": _summary(m, "id"), "ood": _summary(m, "ood")} for label, m in held_out.items()}
     return {
         "recipe": "narrowpass pipeline", "config": dict(cfg),
         "stages": {name: stages.get(name) for name in stage_names},
         "complete": all((stages.get(n) or {}).get("finished") for n in stage_names),
         "seconds_total": round(sum(float((s or {}).get("seconds") or 0) for s in stages.values()), 1),
-        "held_out": {label: {"id": _summary(m, "id"), "ood": _summary(m, "ood")} for label, m in held_out.items()},
+        "held_out": summaries,
         "validation": {label: _summary(m, "id") for label, m in val.items()},
         "grpo_steps": grpo_steps(out / "runs" / "grpo" / "log.csv"),
         "grpo_held_out_curve": curve_points(out / "eval", out / "eval-curve", curve,
                                             int(cfg.get("curve_scenes") or 100), int(cfg.get("grpo_steps") or 0)),
         "pass_at_k": passk,
+        "guided": guided_comparison(summaries, passk),
         "targets": targets(held_out),
     }
+
+
+def pass_at_tokens(passk: Mapping, tokens: float) -> dict | None:
+    """pass@k of plain sampling at ``tokens`` sampled tokens per scene (a guided row's cost):
+    k = tokens / tokens per sample, the unbiased pass@k interpolated between floor(k) and
+    ceil(k) over the pass@k run's scenes; None when k exceeds its samples per scene."""
+    from narrowpass.eval.metrics import pass_at_k
+
+    per_sample, n = passk.get("tokens_per_sample"), int(passk.get("n") or 0)
+    scenes = passk.get("per_scene") or []
+    if not per_sample or not scenes or not tokens:
+        return None
+    k = float(tokens) / float(per_sample)
+    if k > n:
+        return {"k": round(k, 2), "pass_pct": None, "note": f"k above the {n} samples per scene"}
+    lo, hi = max(1, int(np.floor(k))), max(1, int(np.ceil(k)))
+
+    def at(kk: int) -> float:
+        return float(np.mean([pass_at_k(n, int(r["successes"]), kk) for r in scenes]))
+
+    frac = 0.0 if hi == lo else (max(k, 1.0) - lo) / (hi - lo)
+    return {"k": round(k, 2), "pass_pct": round(100 * ((1 - frac) * at(lo) + frac * at(hi)), 2),
+            "scenes": len(scenes)}
+
+
+def guided_comparison(held_out: Mapping[str, dict], passk: Mapping[str, Mapping]) -> dict:
+    """Each ``<row>+guided`` beside its plain row and plain sampling at the same sampled tokens."""
+    out = {}
+    for label, entry in held_out.items():
+        if not label.endswith("+guided"):
+            continue
+        base = label[: -len("+guided")]
+        ident = (entry or {}).get("id") or {}
+        tokens = ident.get("tokens_per_scene")
+        out[label] = {"success_pct": ident.get("success_pct"), "success_ci95": ident.get("success_ci95"),
+                      "n": ident.get("n"), "tokens_per_scene": tokens, "blocks_per_scene": ident.get("blocks_per_scene"),
+                      "seconds_per_scene": ident.get("seconds_per_scene"),
+                      "plain_success_pct": (((held_out.get(base) or {}).get("id")) or {}).get("success_pct"),
+                      "sampling_at_equal_tokens": pass_at_tokens(passk[base], tokens) if base in passk else None}
+    return out
 
 
 def _passk_table(passk: Mapping[str, Mapping]) -> str:
@@ -205,6 +251,17 @@ def write_report(out: Path, cfg: Mapping, stage_names: Sequence[str], curve: Seq
         parts += ["## GRPO: held-out ID success along the run", "", _curve_table(report["grpo_held_out_curve"])]
     if report["pass_at_k"]:
         parts += ["## pass@k (held-out ID scenes)", "", _passk_table(report["pass_at_k"])]
+    if report["guided"]:
+        parts += ["## Verifier-guided decoding against plain sampling at the same sampled tokens", "",
+                  "| Row | scenes | success % [95% CI] | plain decoding % | blocks / scene | tokens / scene "
+                  "| sampling at those tokens: k, pass@k % | s / scene |", "|---|---|---|---|---|---|---|---|"]
+        for label, g in report["guided"].items():
+            ci = g.get("success_ci95") or [float("nan")] * 2
+            eq = g.get("sampling_at_equal_tokens") or {}
+            parts.append(f"| {label} | {g['n']} | {g['success_pct']:.1f} [{ci[0]:.1f}, {ci[1]:.1f}] "
+                         f"| {g['plain_success_pct']} | {g['blocks_per_scene']} | {g['tokens_per_scene']} "
+                         f"| {eq.get('k', '-')}, {eq.get('pass_pct', '-')} | {g['seconds_per_scene']} |")
+        parts.append("")
     t = report["targets"]
     parts += ["## Targets (ID)", "",
               f"- every stage rises outside the intervals: {t['every_stage_rises']} ({t['rise_outside_intervals']})",

@@ -124,7 +124,10 @@ def main(argv: list[str] | None = None) -> int:
         "scenes_with_a_success_ci95": wilson_interval(sum(r["successes"] > 0 for r in per_scene), n_scenes),
         "parse_rate": sum(r["parsed"] for r in per_scene) / (n_scenes * args.n),
         "outcome_mix": dict(mix), "groups_with_zero_reward_spread": sum(r["reward_std"] == 0 for r in per_scene),
-        "seconds_generate": generate_s, "per_scene": per_scene,
+        "seconds_generate": generate_s,
+        # what a sample costs: pass@k at the sampled tokens of a guided row (learning.py)
+        "tokens_per_sample": float(np.mean([c.n_tokens for group in samples for c in group])) if samples else None,
+        "per_scene": per_scene,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")

@@ -300,6 +300,24 @@ def test_a_partial_report_says_what_is_missing(tmp_path):
     assert report["grpo_steps"] == [] and report["pass_at_k"] == {}
 
 
+def test_a_guided_row_is_set_beside_sampling_at_the_same_tokens():
+    from narrowpass.eval.learning import guided_comparison, pass_at_tokens
+    from narrowpass.eval.metrics import pass_at_k
+
+    passk = {"n": 16, "tokens_per_sample": 50.0, "per_scene": [{"successes": 0}, {"successes": 2}, {"successes": 16}]}
+    at4 = np.mean([pass_at_k(16, s, 4) for s in (0, 2, 16)])
+    assert pass_at_tokens(passk, 200.0) == {"k": 4.0, "pass_pct": pytest.approx(100 * at4, abs=0.01), "scenes": 3}
+    at5 = np.mean([pass_at_k(16, s, 5) for s in (0, 2, 16)])
+    assert pass_at_tokens(passk, 225.0)["pass_pct"] == pytest.approx(100 * (at4 + at5) / 2, abs=0.01)
+    assert pass_at_tokens(passk, 5000.0)["pass_pct"] is None  # k = 100 > 16 samples: not measured
+    held = {"sft": {"id": {"success_pct": 0.0}},
+            "sft+guided": {"id": {"success_pct": 12.0, "success_ci95": [4.0, 30.0], "n": 25,
+                                  "tokens_per_scene": 200.0, "blocks_per_scene": 20.0, "seconds_per_scene": 9.0}}}
+    got = guided_comparison(held, {"sft": passk})
+    assert list(got) == ["sft+guided"] and got["sft+guided"]["plain_success_pct"] == 0.0
+    assert got["sft+guided"]["sampling_at_equal_tokens"]["k"] == 4.0
+
+
 def test_a_shipped_adapter_is_replaced_only_by_a_better_one(tmp_path):
     from narrowpass.eval.ship import best_row, ship
 
