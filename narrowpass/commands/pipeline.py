@@ -166,7 +166,7 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
     sft_data = [f"data={lay.train}", f"sft.limit={int(cfg.n_train)}"]
     if augment:  # mirrored copies of the demonstrations, each verified, train SFT beside them
         aug_dir = lay.data / "train-aug"
-        sft_data = [f"data={aug_dir / 'train.jsonl'}"]
+        sft_data = [f"data={aug_dir / 'train.jsonl'}", "sft.limit=null"]  # every mirror (sft=cpu alone keeps 60)
         if _augmented_ready(aug_dir, augment, int(cfg.n_train)):
             print(f"pipeline: data/train-aug is built ({aug_dir / 'manifest.json'} matches); kept", flush=True)
         else:

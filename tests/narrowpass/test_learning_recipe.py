@@ -159,8 +159,7 @@ def test_stage_options(tmp_path, monkeypatch):
     assert ["augment", f"data={tmp_path / 'data' / 'train' / 'train.jsonl'}", f"out={aug}", "transforms=[y,xy]",
             "limit=4"] in stages[0].commands
     sfts = [c for s in stages for c in s.commands if isinstance(c, list) and c[0] == "sft"]
-    assert sfts and all(f"data={aug / 'train.jsonl'}" in c and not any(a.startswith("sft.limit") for a in c)
-                        for c in sfts)
+    assert sfts and all(f"data={aug / 'train.jsonl'}" in c and "sft.limit=null" in c for c in sfts)  # all of it
     aug.mkdir(parents=True)
     (aug / "train.jsonl").write_text("")
     (aug / "manifest.json").write_text(json.dumps({"transforms": ["y", "xy"], "demonstrations": 4}))
