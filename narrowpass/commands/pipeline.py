@@ -326,7 +326,9 @@ def cmd_pipeline(overrides) -> Path:
             report()
             learning = json.loads((out / "learning.json").read_text())
             command = "narrowpass pipeline " + " ".join(overrides)
-            ship(learning, adapters, Path(str(cfg.ship_to)), (out / "table.md").read_text(), command)
+            # the card's table: every stage but this one is done, and this one is writing it
+            table = (out / "table.md").read_text().replace("(partial: ship to go)", "(complete)", 1)
+            ship(learning, adapters, Path(str(cfg.ship_to)), table, command)
 
         stages.append(Stage("ship", [ship_best]))
     seconds = run_stages(stages, log, run_step, job="pipeline", after_stage=report)
