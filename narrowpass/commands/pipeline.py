@@ -32,14 +32,18 @@ from geomjax.errors import UsageError
 from narrowpass.commands.stages import Stage, StageLog, run_stages, run_subprocess
 
 
+def _manifest(folder: Path) -> dict | None:
+    """A data folder's ``manifest.json`` (None: absent or unreadable, so the set is rebuilt)."""
+    try:
+        return json.loads((folder / "manifest.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
 def _set_ready(folder: Path, counts: dict[str, int], seeds: dict[str, int]) -> bool:
     """Whether ``narrowpass demos`` already wrote this set with these counts and seeds."""
-    manifest = folder / "manifest.json"
-    if not manifest.is_file():
-        return False
-    try:
-        data = json.loads(manifest.read_text())
-    except json.JSONDecodeError:
+    data = _manifest(folder)
+    if data is None:
         return False
     have_counts, have_seeds = data.get("counts") or {}, data.get("seeds") or {}
     return (all(int(have_counts.get(k, -1)) == v for k, v in counts.items())
@@ -48,11 +52,7 @@ def _set_ready(folder: Path, counts: dict[str, int], seeds: dict[str, int]) -> b
 
 def _augmented_ready(folder: Path, transforms: list[str], n: int) -> bool:
     """Whether ``narrowpass augment`` already mirrored these ``n`` demonstrations this way."""
-    manifest = folder / "manifest.json"
-    try:
-        data = json.loads(manifest.read_text()) if manifest.is_file() else {}
-    except json.JSONDecodeError:
-        return False
+    data = _manifest(folder) or {}
     return data.get("transforms") == transforms and data.get("demonstrations") == n \
         and (folder / "train.jsonl").is_file()
 
@@ -239,7 +239,7 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
         checkpoints = ([f"grpo.checkpoint_every={every}", f"grpo.checkpoint_keep={steps // every + 1}"]
                        if every else [])
         curve: list = []
-        for step in (curve_steps(cfg) if held_out else []):
+        for step in held_out_curve(cfg):
             target = lay.curve_adapters / f"step-{step:04d}"
             curve.append(lambda s=step, t=target: _export_checkpoint(grpo_dir, last, s, t))
             curve.append(["eval", *llm, f"model.adapter={target}", f"scenes={lay.held_out_id}",
@@ -279,6 +279,11 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
     return stages, adapters
 
 
+def held_out_curve(cfg) -> list[int]:
+    """The GRPO steps with a held-out curve point (none in a lever screen, ``held_out=false``)."""
+    return list(curve_steps(cfg)) if cfg.held_out else []
+
+
 def _export_checkpoint(run: Path, template: Path, step: int, target: Path) -> None:
     from trainer.adapter_export import checkpoint_adapter
 
@@ -313,7 +318,7 @@ def cmd_pipeline(overrides) -> Path:
     log = StageLog(out / "stages.json")
 
     def report() -> None:
-        path = write_report(out, plain, [s.name for s in stages], curve_steps(cfg) if cfg.held_out else [])
+        path = write_report(out, plain, [s.name for s in stages], held_out_curve(cfg))
         if cfg.report_copy:
             copy = Path(str(cfg.report_copy))
             copy.parent.mkdir(parents=True, exist_ok=True)
