@@ -9,7 +9,6 @@ code. Rendering is a pure function of (scene, note, config): same input, same by
 
 from __future__ import annotations
 
-import functools
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -90,25 +89,25 @@ class _Lazy:
         return self._text
 
 
-@functools.lru_cache(maxsize=4096)
 def _fit_numbers(verts: tuple, wall_x: tuple, slot_y: tuple) -> tuple[list, float | None, float | None]:
-    """(heading intervals, best heading, its passage y at the wall centre) of one opening; cached:
-    SFT renders every prompt again each epoch."""
-    from geomjax.baselines.openings import passage_path
-    from geomjax.difficulty import best_heading, heading_grid, intervals, passage_headings
-    from geomjax.scene import Rect
+    """(heading intervals, best heading, its passage y at the wall centre) of one opening
+    (:func:`geomjax.baselines.openings.passage_fit`, cached there)."""
+    from geomjax.baselines.openings import passage_fit
 
-    v = np.asarray(verts, dtype=np.float64)
-    step, resolution = float(np.radians(5.0)), 0.025
-    mask = passage_headings(v, wall_x, slot_y, step, resolution)
-    grid = heading_grid(step)
-    spans = intervals(mask, grid)
-    phi = best_heading(mask, grid) if spans else None
-    path = None if phi is None else passage_path(v, Rect(x=wall_x, y=slot_y), phi, resolution)
-    y = None
-    if path is not None:
-        y = float(path[int(np.argmin(np.abs(path[:, 0] - (wall_x[0] + wall_x[1]) / 2))), 1])
-    return spans, phi, y
+    return passage_fit(verts, wall_x, slot_y)
+
+
+def opening_pass(scene: Scene, index: int, num) -> str:
+    """The pose ``x,y,phi`` at which opening ``index``'s best-heading passage crosses the
+    wall's centre (the row canonical demonstrations put there: narrowpass/data/canonical.py),
+    or "none" where the object passes at no fixed heading."""
+    from geomjax.baselines.openings import passage_pose
+
+    pose = passage_pose(scene, index)
+    if pose is None:
+        return "none"
+    rect = scene.openings[index]
+    return f"{num((rect.x[0] + rect.x[1]) / 2)},{num(pose[0])},{num(pose[1])}"
 
 
 def opening_fit(scene: Scene, index: int, num) -> str:
@@ -207,7 +206,8 @@ class PromptBuilder:
             {"x": self._interval(*o.x), "y": self._interval(*o.y), "width": self.num(o.y[1] - o.y[0]),
              "thickness": self.num(o.x[1] - o.x[0]), "centre_y": self.num((o.y[0] + o.y[1]) / 2),
              "centre_x": self.num((o.x[0] + o.x[1]) / 2),
-             "fits": _Lazy(lambda i=i: opening_fit(scene, i, self.num))}
+             "fits": _Lazy(lambda i=i: opening_fit(scene, i, self.num)),
+             "passage": _Lazy(lambda i=i: opening_pass(scene, i, self.num))}
             for i, o in enumerate(scene.openings)
         ]
         gaps = [

@@ -14,6 +14,7 @@ they succeed asks a model only to copy corridor centres from the prompt.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -105,3 +106,35 @@ def opening_best_heading_waypoints(scene: Scene, step: float = math.radians(5.0)
             i = int(np.argmin(np.abs(path[:, 0] - x)))
             rows.append([float(path[i, 0]), float(path[i, 1]), phi])
     return np.asarray(rows, dtype=np.float64)
+
+
+@functools.lru_cache(maxsize=4096)
+def passage_fit(verts: tuple, wall_x: tuple, slot_y: tuple, step: float = math.radians(5.0),
+                resolution: float = 0.025) -> tuple[list, float | None, float | None]:
+    """(heading intervals, best heading, the y of its passage at the wall's centre) of one
+    opening, alone: what ``compact_fit`` prompts show and canonical demonstrations copy.
+    Hashable arguments (tuples) and cached: SFT renders every prompt again each epoch, and
+    the raster behind it costs ~50 ms an opening."""
+    from geomjax.difficulty import best_heading, heading_grid, intervals, passage_headings
+    from geomjax.scene import Rect
+
+    v = np.asarray(verts, dtype=np.float64)
+    mask = passage_headings(v, wall_x, slot_y, step, resolution)
+    grid = heading_grid(step)
+    spans = intervals(mask, grid)
+    phi = best_heading(mask, grid) if spans else None
+    path = None if phi is None else passage_path(v, Rect(x=wall_x, y=slot_y), phi, resolution)
+    y = None
+    if path is not None:
+        y = float(path[int(np.argmin(np.abs(path[:, 0] - (wall_x[0] + wall_x[1]) / 2))), 1])
+    return spans, phi, y
+
+
+def passage_pose(scene: Scene, index: int) -> tuple[float, float] | None:
+    """(y, phi) of opening ``index``'s best-heading passage at the wall's centre (the pose a
+    ``compact_anchor`` prompt prints and canonical demonstrations copy), or None where the
+    object passes this wall at no fixed heading."""
+    rect = scene.openings[index]
+    verts = tuple(tuple(float(c) for c in v) for v in scene.object.vertices)
+    _, phi, y = passage_fit(verts, (float(rect.x[0]), float(rect.x[1])), (float(rect.y[0]), float(rect.y[1])))
+    return None if phi is None or y is None else (float(y), float(phi))

@@ -9,7 +9,7 @@ from pathlib import Path
 
 
 def cmd_augment(overrides: Sequence[str]) -> dict:
-    """Mirror demonstrations: data=train.jsonl out=DIR [transforms=[y,x,xy]] [limit=N]."""
+    """Mirror demonstrations: data=train.jsonl out=DIR [transforms=[y,x,xy]] [canonical=true] [limit=N]."""
     from omegaconf import OmegaConf
 
     from narrowpass.compose import compose_command
@@ -20,8 +20,10 @@ def cmd_augment(overrides: Sequence[str]) -> dict:
     transforms = [str(t) for t in cfg.transforms]
     manifest = augment_file(Path(str(cfg.data)), Path(str(cfg.out)), transforms,
                             densify=OmegaConf.to_container(cfg.densify, resolve=True),
-                            limit=None if cfg.limit is None else int(cfg.limit), progress=progress)
+                            limit=None if cfg.limit is None else int(cfg.limit), progress=progress,
+                            canonical=bool(cfg.canonical))
     print(f"augment: {manifest['demonstrations']} demonstrations + {manifest['mirrors_kept']} mirrors "
           f"({', '.join(transforms)}) -> {Path(str(cfg.out)) / 'train.jsonl'}; rejected "
-          f"{manifest['mirrors_rejected'] or 'none'}")
+          f"{manifest['mirrors_rejected'] or 'none'}"
+          + (f"; canonical openings {manifest['canonical_openings']}" if cfg.canonical else ""))
     return manifest

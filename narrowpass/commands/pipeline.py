@@ -50,11 +50,12 @@ def _set_ready(folder: Path, counts: dict[str, int], seeds: dict[str, int]) -> b
             and all(int(have_seeds.get(k, -1)) == v for k, v in seeds.items() if counts.get(k)))
 
 
-def _augmented_ready(folder: Path, transforms: list[str], n: int) -> bool:
-    """Whether ``narrowpass augment`` already mirrored these ``n`` demonstrations this way."""
+def _augmented_ready(folder: Path, transforms: list[str], n: int, canonical: bool = False) -> bool:
+    """Whether ``narrowpass augment`` already mirrored (or rewrote) these ``n`` demonstrations
+    this way."""
     data = _manifest(folder) or {}
     return data.get("transforms") == transforms and data.get("demonstrations") == n \
-        and (folder / "train.jsonl").is_file()
+        and bool(data.get("canonical", False)) == canonical and (folder / "train.jsonl").is_file()
 
 
 def _mix(eval_dir: Path) -> None:
@@ -163,15 +164,19 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
     if n_easy > 0:
         disjoint["train-easy"] = lay.data / "train-easy" / "train.jsonl"
     augment = [str(t) for t in cfg.augment]
+    canonical = bool(cfg.canonical)
     sft_data = [f"data={lay.train}", f"sft.limit={int(cfg.n_train)}"]
-    if augment:  # mirrored copies of the demonstrations, each verified, train SFT beside them
-        aug_dir = lay.data / "train-aug"
+    if augment or canonical:  # mirrored / canonical copies of the demonstrations, each verified
+        aug_dir = lay.data / ("train-canon" if canonical and not augment else
+                              "train-aug-canon" if canonical else "train-aug")
         sft_data = [f"data={aug_dir / 'train.jsonl'}", "sft.limit=null"]  # every mirror (sft=cpu alone keeps 60)
-        if _augmented_ready(aug_dir, augment, int(cfg.n_train)):
-            print(f"pipeline: data/train-aug is built ({aug_dir / 'manifest.json'} matches); kept", flush=True)
+        if _augmented_ready(aug_dir, augment, int(cfg.n_train), canonical):
+            print(f"pipeline: data/{aug_dir.name} is built ({aug_dir / 'manifest.json'} matches); kept",
+                  flush=True)
         else:
             data_steps.append(["augment", f"data={lay.train}", f"out={aug_dir}",
-                               f"transforms=[{','.join(augment)}]", f"limit={int(cfg.n_train)}"])
+                               f"transforms=[{','.join(augment)}]", *(["canonical=true"] if canonical else []),
+                               f"limit={int(cfg.n_train)}"])
     data_steps += [lambda: _mix(lay.data / "eval"), lambda: _check_disjoint(disjoint)]
     stages = [Stage("data", data_steps)]
 

@@ -113,6 +113,7 @@ class Augmenter:
         self.kernel = replace(kernel or KernelConfig(), collision="exact")
         self.densifier = Densifier(cfg, self.kernel)
         self.difficulty = difficulty
+        self._canonicaliser = None
 
     def certify(self, scene_dict: dict, plan: list[list[float]], source: Mapping) -> tuple[dict | None, str | None]:
         """The record of a mirrored demonstration, or (None, the verdict's violation)."""
@@ -139,6 +140,20 @@ class Augmenter:
                   "augmented": {"from": source["scene"]["id"], "transform": scene_dict["id"].rsplit("-m", 1)[1]}}
         return record, None
 
+    def canonical(self, record: Mapping) -> tuple[dict, Any]:
+        """``record`` with canonical rows where they verify (its own rows otherwise), and the
+        :class:`~narrowpass.data.canonical.CanonicalResult`."""
+        from geomjax.scene import parse_scene
+        from narrowpass.data.canonical import Canonicaliser
+
+        if self._canonicaliser is None:
+            self._canonicaliser = Canonicaliser(self.densifier, self.kernel)
+        res = self._canonicaliser.canonical(parse_scene(record["scene"]), record["waypoints"])
+        if res.plan is None:
+            return dict(record), res
+        return {**record, "waypoints": res.plan,
+                "canonical": {"distance": res.distance, "openings": res.forms}}, res
+
     def mirrored(self, record: Mapping, transforms: Sequence[str]) -> tuple[list[dict], Counter]:
         """The feasible mirrors of one demonstration, and the rejections by transform/reason."""
         if "scene" not in record or "waypoints" not in record:
@@ -156,15 +171,18 @@ class Augmenter:
 
 
 def augment_file(data: Path, out: Path, transforms: Sequence[str], *, densify: Mapping | None = None,
-                 limit: int | None = None, progress: bool = False) -> dict:
+                 limit: int | None = None, progress: bool = False, canonical: bool = False) -> dict:
     """``out/train.jsonl``: every demonstration of ``data`` followed by its feasible mirrors;
-    ``out/manifest.json``: the counts. Written to a temporary file and renamed at the end, so
-    an interrupted run leaves nothing half-written."""
+    ``out/manifest.json``: the counts. ``canonical``: every demonstration written (mirrors
+    included) is first rewritten into canonical rows where those verify
+    (:mod:`narrowpass.data.canonical`), and keeps its own rows where not. Written to a
+    temporary file and renamed at the end, so an interrupted run leaves nothing half-written."""
     from narrowpass.data.jsonl import iter_scene_records
 
     bad = [t for t in transforms if t not in TRANSFORMS]
-    if bad or not transforms:
-        raise UsageError(f"transforms={list(transforms)}: a non-empty list of {', '.join(TRANSFORMS)}")
+    if bad or not (transforms or canonical):
+        raise UsageError(f"transforms={list(transforms)}: a list of {', '.join(TRANSFORMS)}, "
+                         "non-empty unless canonical=true")
     if not data.is_file():
         raise UsageError(f"data={data}: no such file (a narrowpass demos train.jsonl)")
     records = []
@@ -181,17 +199,25 @@ def augment_file(data: Path, out: Path, transforms: Sequence[str], *, densify: M
     tmp = out / "train.jsonl.tmp"
     from tqdm import tqdm
 
+    results = []
     with tmp.open("w") as handle:
         for record in tqdm(records, desc="augment", disable=not progress):
-            mirrors, rej = aug.mirrored(record, transforms)
+            mirrors, rej = aug.mirrored(record, transforms) if transforms else ([], Counter())
             rejected.update(rej)
             kept += len(mirrors)
             for rec in [record, *mirrors]:
+                if canonical:
+                    rec, res = aug.canonical(rec)
+                    results.append(res)
                 handle.write(json.dumps(rec) + "\n")
     tmp.replace(out / "train.jsonl")
-    manifest = {"source": str(data), "transforms": list(transforms), "demonstrations": len(records),
-                "mirrors_kept": kept, "mirrors_rejected": dict(sorted(rejected.items())),
-                "train": len(records) + kept}
+    manifest = {"source": str(data), "transforms": list(transforms), "canonical": bool(canonical),
+                "demonstrations": len(records), "mirrors_kept": kept,
+                "mirrors_rejected": dict(sorted(rejected.items())), "train": len(records) + kept}
+    if canonical:
+        from narrowpass.data.canonical import count_forms
+
+        manifest["canonical_openings"] = count_forms(results)
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
     return manifest
 

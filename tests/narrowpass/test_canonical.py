@@ -1,0 +1,122 @@
+"""Canonical demonstrations (narrowpass/data/canonical.py): the anchors, the re-picked rows,
+verification of every plan written, the prompt's passage pose equal to the rows that copy
+it, and the augment/pipeline plumbing."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from geomjax.errors import UsageError
+from geomjax.scene import parse_scene
+from narrowpass.data.augment import augment_file
+from narrowpass.data.canonical import (
+    OPENING_FORMS,
+    anchor_xs,
+    anchored_indices,
+    rounded,
+)
+
+DEMOS = Path(__file__).resolve().parents[2] / "conf" / "demo_data" / "demo_train.jsonl"
+
+
+def _records(n: int) -> list[dict]:
+    return [json.loads(line) for line in DEMOS.read_text().splitlines()[:n]]
+
+
+@settings(max_examples=40, deadline=None)
+@given(k=st.integers(1, 5), distance=st.floats(0.05, 2.0), walls=st.lists(
+    st.tuples(st.floats(0.3, 2.0), st.floats(0.02, 0.4)), min_size=1, max_size=4))
+def test_anchors_are_ordered_and_never_cross_a_gap_midpoint(k, distance, walls):
+    x, openings = 1.0, []
+    for gap, thick in walls:  # walls left to right, each `gap` after the last
+        x += gap
+        openings.append({"x": [x, x + thick], "y": [1.0, 1.6]})
+        x += thick
+    # anchor_xs reads the openings' x and K alone
+    scene = SimpleNamespace(openings=[SimpleNamespace(**o) for o in openings], waypoints_per_opening=k)
+    anchors = anchor_xs(scene, distance)
+    flat = [a for xs in anchors for a in xs]
+    assert len(anchors) == len(openings) and all(len(xs) == k for xs in anchors)
+    assert all(b > a for a, b in zip(flat, flat[1:], strict=False))  # strictly left to right
+    for i, (o, xs) in enumerate(zip(openings, anchors, strict=True)):
+        centre = (o["x"][0] + o["x"][1]) / 2
+        if k % 2 == 1:
+            assert xs[k // 2] == pytest.approx(centre)
+        if k > 1:
+            previous_mid = (openings[i - 1]["x"][1] + o["x"][0]) / 2 if i else -np.inf
+            assert xs[0] == pytest.approx(max(o["x"][0] - distance, previous_mid + 1e-3))
+        if i + 1 < len(openings):  # this opening's rows end before the gap's middle
+            assert xs[-1] < (o["x"][1] + openings[i + 1]["x"][0]) / 2
+
+
+def test_anchored_indices_increase_and_skip_start_and_goal():
+    states = np.stack([np.linspace(0, 10, 41), np.zeros(41), np.zeros(41)], axis=1)
+    idx = anchored_indices(states, [[1.0, 2.0, 3.0], [5.0, 5.0, 9.99]])
+    assert idx == [4, 8, 12, 20, 21, 39]  # a repeated x moves to the next state; never the goal (40)
+    assert anchored_indices(states[:4], [[1.0, 2.0, 3.0]]) is None  # no room for three rows
+    assert rounded([[1.234, -0.0001, 2.0]]).tolist() == [[1.23, 0.0, 2.0]]
+    assert str(rounded([[-0.0001]])[0, 0]) == "0.0"  # never "-0.0" in the text
+
+
+@pytest.fixture(scope="module")
+def canonical_lines(tmp_path_factory):
+    out = tmp_path_factory.mktemp("canon")
+    manifest = augment_file(DEMOS, out, [], limit=3, canonical=True)
+    return manifest, [json.loads(line) for line in (out / "train.jsonl").read_text().splitlines()]
+
+
+def test_canonical_plans_verify_and_copy_the_prompt_s_passage(canonical_lines):
+    from omegaconf import OmegaConf
+
+    from geomjax.certify import reverify
+    from geomjax.densify import Densifier, DensifyConfig
+    from lmpolicy.prompts import PromptBuilder
+    from narrowpass.compose import compose
+
+    manifest, lines = canonical_lines
+    originals = _records(3)
+    assert manifest["canonical"] and manifest["train"] == len(lines) == 3
+    counts = manifest["canonical_openings"]
+    assert set(counts) == {*OPENING_FORMS, "unanchored"}
+    n_open = sum(len(r["scene"]["openings"]) for r in originals)
+    assert sum(counts[f] for f in OPENING_FORMS) + sum(
+        len(r["scene"]["openings"]) for r, line in zip(originals, lines, strict=True) if "canonical" not in line
+    ) == n_open
+    assert counts["passage"] + counts["centre"] >= 1  # something was rewritten
+    prompts = PromptBuilder(OmegaConf.to_container(compose("eval_cmd", ["prompt=compact_anchor"]).prompt,
+                                                   resolve=True))
+    densifier = Densifier(DensifyConfig.local())
+    for rec, orig in zip(lines, originals, strict=True):
+        assert rec["scene"] == orig["scene"]  # the scene and its certificate untouched
+        scene = parse_scene(rec["scene"])
+        k = scene.waypoints_per_opening
+        assert len(rec["waypoints"]) == k * len(scene.openings)
+        cert = {**rec["scene"], "certificate": {**rec["scene"]["certificate"], "waypoints": rec["waypoints"]}}
+        assert reverify(parse_scene(cert), densifier)["feasible"]  # every canonical plan verifies
+        if "canonical" not in rec:
+            assert rec["waypoints"] == orig["waypoints"]
+            continue
+        text = prompts.render(scene)
+        passes = re.findall(r"pass (\S+)", text)
+        assert len(passes) == len(scene.openings)
+        answer = prompts.answer(rec["waypoints"]).splitlines()[1:]
+        for i, form in enumerate(rec["canonical"]["openings"]):
+            middle = answer[i * k + k // 2]
+            if form in ("passage", "centre"):
+                assert middle == passes[i]  # the row is the prompt's text, digit for digit
+            if form == "passage":
+                assert all(row.split(",")[1:] == passes[i].split(",")[1:] for row in answer[i * k:(i + 1) * k])
+
+
+def test_canonical_bad_input(tmp_path):
+    with pytest.raises(UsageError, match=r"transforms=\[\]: .*non-empty unless canonical=true"):
+        augment_file(DEMOS, tmp_path / "a", [])
+    assert not (tmp_path / "a").exists()
