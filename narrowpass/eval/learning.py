@@ -56,7 +56,7 @@ def _summary(metrics: Mapping, split: str) -> dict | None:
         return None
     keys = ("n", "parse_pct", "success_pct", "success_ci95", "c1_pct", "c2_pct", "c3_pct", "c4_pct",
             "opening_pass_pct", "reward_mean", "reward_std", "seconds_per_scene", "tokens_per_scene",
-            "blocks_per_scene")
+            "blocks_per_scene", "level_pass_pct", "found_within_blocks")
     return {k: entry.get(k) for k in keys}
 
 
@@ -196,6 +196,8 @@ def guided_comparison(held_out: Mapping[str, dict], passk: Mapping[str, Mapping]
         out[label] = {"success_pct": ident.get("success_pct"), "success_ci95": ident.get("success_ci95"),
                       "n": ident.get("n"), "tokens_per_scene": tokens, "blocks_per_scene": ident.get("blocks_per_scene"),
                       "seconds_per_scene": ident.get("seconds_per_scene"),
+                      "level_pass_pct": ident.get("level_pass_pct"),
+                      "found_within_blocks": ident.get("found_within_blocks"),
                       "plain_success_pct": (((held_out.get(base) or {}).get("id")) or {}).get("success_pct"),
                       "sampling_at_equal_tokens": pass_at_tokens(passk[base], tokens) if base in passk else None}
     return out
@@ -235,11 +237,17 @@ def write_report(out: Path, cfg: Mapping, stage_names: Sequence[str], curve: Seq
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(report, indent=1) + "\n")
     os.replace(tmp, path)
-    parts = [f"# Learning recipe ({'complete' if report['complete'] else 'partial: ' + ', '.join(n for n in stage_names if not (report['stages'].get(n) or {}).get('finished')) + ' to go'})",
-             "", f"Held-out scenes: {cfg.get('n_eval_id')} ID + {cfg.get('n_eval_ood')} OOD "
-             f"(seeds {cfg.get('seed_eval_id')} / {cfg.get('seed_eval_ood')}); {cfg.get('n_train')} training "
-             f"demonstrations; model rows greedy, prompt={cfg.get('llm_prompt')}.", ""]
-    if cfg.get("held_out") is False:
+    screen = cfg.get("held_out") is False
+    to_go = ", ".join(n for n in stage_names if not (report["stages"].get(n) or {}).get("finished"))
+    scenes = (f"Validation scenes: {cfg.get('n_val')} ID (seed {cfg.get('seed_val')})" if screen else
+              f"Held-out scenes: {cfg.get('n_eval_id')} ID + {cfg.get('n_eval_ood')} OOD "
+              f"(seeds {cfg.get('seed_eval_id')} / {cfg.get('seed_eval_ood')})")
+    data = (f"{cfg.get('n_train')} training demonstrations"
+            + (f" + verified mirrors ({', '.join(cfg['augment'])})" if cfg.get("augment") else "")
+            + (", canonical rows" if cfg.get("canonical") else ""))
+    parts = [f"# Learning recipe ({'complete' if report['complete'] else 'partial: ' + to_go + ' to go'})",
+             "", f"{scenes}; {data}; model rows greedy, prompt={cfg.get('llm_prompt')}.", ""]
+    if screen:
         parts += ["Lever screen (`held_out=false`): every row, pass@k and guided row is on the validation "
                   "scenes; no held-out number comes from this run.", ""]
     if held_out:
@@ -250,7 +258,8 @@ def write_report(out: Path, cfg: Mapping, stage_names: Sequence[str], curve: Seq
     if report["grpo_held_out_curve"]:
         parts += ["## GRPO: held-out ID success along the run", "", _curve_table(report["grpo_held_out_curve"])]
     if report["pass_at_k"]:
-        parts += ["## pass@k (held-out ID scenes)", "", _passk_table(report["pass_at_k"])]
+        parts += [f"## pass@k ({'validation' if screen else 'held-out'} ID scenes)", "",
+                  _passk_table(report["pass_at_k"])]
     if report["guided"]:
         parts += ["## Verifier-guided decoding against plain sampling at the same sampled tokens", "",
                   "| Row | scenes | success % [95% CI] | plain decoding % | blocks / scene | tokens / scene "
@@ -261,13 +270,23 @@ def write_report(out: Path, cfg: Mapping, stage_names: Sequence[str], curve: Seq
             parts.append(f"| {label} | {g['n']} | {g['success_pct']:.1f} [{ci[0]:.1f}, {ci[1]:.1f}] "
                          f"| {g['plain_success_pct']} | {g['blocks_per_scene']} | {g['tokens_per_scene']} "
                          f"| {eq.get('k', '-')}, {eq.get('pass_pct', '-')} | {g['seconds_per_scene']} |")
+        parts += ["", "Per level, the share of sampled candidate blocks whose prefix verified feasible, and "
+                  "the cost curve (scenes with a feasible answer after at most b sampled blocks, from the "
+                  "run's own budget):", "", "| Row | per-level pass % | found within b blocks: b, % |", "|---|---|---|"]
+        for label, g in report["guided"].items():
+            levels = ", ".join(f"{lvl}: {v:.1f}" for lvl, v in (g.get("level_pass_pct") or {}).items()
+                               if v is not None)
+            found = ", ".join(f"{b}: {v:.1f}" for b, v in (g.get("found_within_blocks") or {}).items()
+                              if v is not None)
+            parts.append(f"| {label} | {levels or '-'} | {found or '-'} |")
         parts.append("")
     t = report["targets"]
-    parts += ["## Targets (ID)", "",
-              f"- every stage rises outside the intervals: {t['every_stage_rises']} ({t['rise_outside_intervals']})",
-              f"- final ({t['final']}) minus opening_best_heading: {t['final_minus_opening_best_heading_points']} "
-              f"points (target >= 10: {t['beats_opening_best_heading_by_10']})",
-              f"- moonshot 30% ID: {t['moonshot_30pct_id']}", ""]
+    parts += ["## Targets (ID)", ""]
+    parts += (["- measured on the held-out scenes only: not in a lever screen"] if screen else [
+        f"- every stage rises outside the intervals: {t['every_stage_rises']} ({t['rise_outside_intervals']})",
+        f"- final ({t['final']}) minus opening_best_heading: {t['final_minus_opening_best_heading_points']} "
+        f"points (target >= 10: {t['beats_opening_best_heading_by_10']})",
+        f"- moonshot 30% ID: {t['moonshot_30pct_id']}"]) + [""]
     (out / "table.md").write_text("\n".join(parts))
     from narrowpass.viz.learning_plot import learning_figure
 

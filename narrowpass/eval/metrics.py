@@ -83,12 +83,41 @@ def _attempt(record: Mapping, which: str) -> Mapping:
     return attempts[0] if which == "first" else attempts[-1]
 
 
+COST_BLOCKS = (8, 16, 24, 32, 48, 64)
+"""Sampled-block counts at which a guided row's cost curve is read."""
+
+
+def search_metrics(infos: Sequence[Mapping], feasible: Sequence[bool]) -> dict:
+    """What guided searches did (issue 20): per level, the share of sampled candidate blocks
+    whose prefix verified feasible (``level_pass_pct``), and the cost curve
+    ``found_within_blocks``: the share of scenes whose search had a feasible answer after at
+    most b sampled blocks. A search stops at its first feasible answer, so this is the curve
+    of the one budget the row ran with; a smaller budget splits its levels differently."""
+    sampled: dict[int, int] = {}
+    passed: dict[int, int] = {}
+    found = []
+    for info, ok in zip(infos, feasible, strict=True):
+        for level in info.get("levels") or []:
+            lvl = int(level.get("level", 0))
+            sampled[lvl] = sampled.get(lvl, 0) + int(level.get("sampled") or 0)
+            passed[lvl] = passed.get(lvl, 0) + int(level.get("feasible") or 0)
+        if ok and info.get("blocks_sampled") is not None:
+            found.append(int(info["blocks_sampled"]))
+    n = len(infos)
+    most = max([int(i.get("blocks_sampled") or 0) for i in infos] + [0])
+    budgets = sorted({b for b in COST_BLOCKS if b < most} | {most}) if most else []
+    return {"level_pass_pct": {str(lvl): _pct(passed[lvl], sampled[lvl]) for lvl in sorted(sampled)},
+            "found_within_blocks": {str(b): _pct(sum(f <= b for f in found), n) for b in budgets}}
+
+
 def group_metrics(records: Sequence[Mapping], which: str = "first") -> dict:
     """Table-1 numbers of one group of records (``which``: the first or last attempt)."""
     n = len(records)
     parsed = success = 0
     counts = dict.fromkeys(VIOLATION_COLUMNS.values(), 0)
     rewards, seconds, tokens, blocks = [], [], [], []
+    searches: list[Mapping] = []
+    found: list[bool] = []
     passed = openings = 0
     for rec in records:
         att = _attempt(rec, which)
@@ -120,6 +149,8 @@ def group_metrics(records: Sequence[Mapping], which: str = "first") -> dict:
             tokens.append(float(info["new_tokens"]))
         if info.get("blocks_sampled") is not None:
             blocks.append(float(info["blocks_sampled"]))
+            searches.append(info)
+            found.append(bool(verdict is not None and verdict.get("feasible")))
     mean = sum(rewards) / n if n else None
     std = math.sqrt(sum((r - mean) ** 2 for r in rewards) / n) if n else None
     interval = wilson_interval(success, n)
@@ -130,7 +161,8 @@ def group_metrics(records: Sequence[Mapping], which: str = "first") -> dict:
            "reward_mean": mean, "reward_std": std,
            "seconds_per_scene": sum(seconds) / len(seconds) if seconds else None,
            "tokens_per_scene": sum(tokens) / len(tokens) if tokens else None,
-           **({"blocks_per_scene": sum(blocks) / len(blocks)} if blocks else {})}
+           **({"blocks_per_scene": sum(blocks) / len(blocks), **search_metrics(searches, found)}
+              if blocks else {})}
     return out
 
 

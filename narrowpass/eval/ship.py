@@ -57,8 +57,9 @@ def ship(report: Mapping, adapters: Mapping[str, Path], dest: Path, table_md: st
     if size > MAX_BYTES:
         raise UsageError(f"{dest}: {size / 1e6:.1f} MB, over the 10 MB a shipped adapter may take")
     held = (report.get("held_out") or {}).get(label) or {}
+    guided = (report.get("held_out") or {}).get(f"{label}+guided") or {}
     record = {"row": label, "source": str(source), "validation_scenes": scenes, "validation": entry,
-              "held_out": held, "command": command, "bytes": size}
+              "held_out": held, "guided": guided, "command": command, "bytes": size}
     record_path.write_text(json.dumps(record, indent=1) + "\n")
     card = json.loads((dest / "narrowpass.json").read_text())
     (dest / "README.md").write_text(model_card(dest.name, label, card, record, config, table_md))
@@ -66,13 +67,24 @@ def ship(report: Mapping, adapters: Mapping[str, Path], dest: Path, table_md: st
     return dest
 
 
+def _data_note(config: Mapping) -> str:
+    """How the recipe rewrote its demonstrations before SFT (narrowpass augment)."""
+    notes = []
+    if config.get("augment"):
+        notes.append(f"with their verified mirrors ({', '.join(config['augment'])})")
+    if config.get("canonical"):
+        notes.append("rewritten into canonical rows where those verify (`canonical=true`: "
+                     "narrowpass/data/canonical.py)")
+    return ", " + " and ".join(notes) if notes else ""
+
+
 def model_card(name: str, label: str, card: Mapping, record: Mapping, config: Mapping, table_md: str) -> str:
     model = card.get("model") or {}
     prompt = card.get("prompt") or {}
     held = record.get("held_out") or {}
 
-    def pct(split: str) -> str:
-        entry = held.get(split)
+    def pct(split: str, rows: Mapping | None = None) -> str:
+        entry = (held if rows is None else rows).get(split)
         if not entry:
             return "not measured"
         lo, hi = entry.get("success_ci95") or (None, None)
@@ -94,10 +106,12 @@ model's dtype on load).
 
 - held-out ID success: {pct('id')}
 - held-out OOD success: {pct('ood')}
+- held-out ID success with `decoding=guided` (budget {config.get('guided_budget')} sampled blocks a scene):
+  {pct('id', record.get('guided') or {})}
 - validation success: {record['validation']['success_pct']:.1f}% of {record['validation']['n']} scenes
 
 Data: {config.get('n_train')} expert demonstrations (ID scenes, seed {config.get('seed_train')}), certified
-by the whole-scene expert and the local connector. Recipe: `{record['command']}`
+by the whole-scene expert and the local connector{_data_note(config)}. Recipe: `{record['command']}`
 (conf/pipeline_cmd.yaml: sft={config.get('sft_preset')} for {config.get('sft_epochs')} epochs,
 failure-driven SFT {'on' if config.get('failure_driven') else 'off'}, {config.get('grpo_steps')} GRPO steps).
 Measured with greedy decoding on the recipe's held-out scenes (seeds {config.get('seed_eval_id')} /

@@ -313,6 +313,20 @@ def test_a_partial_report_says_what_is_missing(tmp_path):
     assert report["grpo_steps"] == [] and report["pass_at_k"] == {}
 
 
+def test_a_lever_screen_s_table_says_its_scenes_and_data(tmp_path):
+    from omegaconf import OmegaConf
+
+    from narrowpass.eval.learning import write_report
+
+    _write_row(tmp_path / "eval-val", "straight", _records("straight", [False, True]))
+    cfg = OmegaConf.to_container(small(tmp_path, "held_out=false", "canonical=true", "augment=[y]"), resolve=True)
+    write_report(tmp_path, cfg, ["data"], [])
+    table = (tmp_path / "table.md").read_text()
+    assert "Validation scenes: 2 ID (seed 4000); 4 training demonstrations + verified mirrors (y), canonical rows" \
+        in table
+    assert "Held-out scenes" not in table and "not in a lever screen" in table and "target >= 10" not in table
+
+
 def test_a_guided_row_is_set_beside_sampling_at_the_same_tokens():
     from narrowpass.eval.learning import guided_comparison, pass_at_tokens
     from narrowpass.eval.metrics import pass_at_k
@@ -355,6 +369,17 @@ def test_a_shipped_adapter_is_replaced_only_by_a_better_one(tmp_path):
     other = report(1.0, 0.0)
     other["config"]["seed_val"] = 5000  # other validation scenes: not comparable, so it is written
     assert ship(other, adapters, dest, "table", "cmd") == dest
+    card = (dest / "README.md").read_text()
+    assert "decoding=guided" in card and "not measured" in card and "canonical" not in card
+    canon = report(50.0, 0.0)
+    canon["config"].update(canonical=True, guided_budget=64)
+    canon["held_out"] = {"sft": {"id": {"n": 100, "success_pct": 3.0, "success_ci95": [1.0, 8.5], "parse_pct": 99.0}},
+                         "sft+guided": {"id": {"n": 100, "success_pct": 41.0, "success_ci95": [31.9, 50.8],
+                                               "parse_pct": 100.0}}}
+    assert ship(canon, adapters, dest, "table", "cmd") == dest
+    card = (dest / "README.md").read_text()
+    assert "rewritten into canonical rows" in card and "(budget 64 sampled blocks a scene):\n  41.0% [31.9, 50.8]" in card
+    assert json.loads((dest / "shipped.json").read_text())["guided"]["id"]["success_pct"] == 41.0
 
 
 # ---- the certificate row ---------------------------------------------------------------------

@@ -164,3 +164,26 @@ def test_openings_passed_counts_the_rows_reached_before_the_first_failure():
                {**rec("id", failed(2)), "scene": scene, "waypoints": rows * 3}]  # a planner's own rows: not counted
     assert group_metrics(records)["opening_pass_pct"] == pytest.approx(100 * (1 + 0 + 2) / 6)
     assert group_metrics([rec("id", verdict())])["opening_pass_pct"] is None  # no scene in the record
+
+
+def test_guided_search_levels_and_cost_curve_hand_counted():
+    from narrowpass.eval.metrics import search_metrics
+
+    def guided(ok, blocks, levels):
+        att = {"parse_ok": True, "verdict": verdict(None if ok else "swept_collision"),
+               "info": {"new_tokens": 10 * blocks, "blocks_sampled": blocks,
+                        "levels": [{"level": i + 1, "sampled": s, "feasible": f} for i, (s, f) in enumerate(levels)]}}
+        return {"scene_id": f"s{id(att)}", "split": "id", "verdict": att["verdict"], "seconds": 1.0,
+                "attempts": [att]}
+
+    records = [guided(True, 16, [(8, 1), (8, 2)]),       # found at 16 blocks
+               guided(True, 40, [(24, 1), (16, 1)]),     # found at 40
+               guided(False, 64, [(64, 0)]),             # budget spent at level 1
+               guided(False, 64, [(8, 3), (56, 0)])]     # level 2 never passed
+    m = group_metrics(records)
+    assert m["blocks_per_scene"] == (16 + 40 + 64 + 64) / 4
+    assert m["level_pass_pct"] == {"1": pytest.approx(100 * 5 / 104), "2": pytest.approx(100 * 3 / 80)}
+    assert m["found_within_blocks"] == {"8": 0.0, "16": 25.0, "24": 25.0, "32": 25.0, "48": 50.0, "64": 50.0}
+    assert m["found_within_blocks"]["64"] == m["success_pct"]  # at the run's budget, the row's success
+    assert "level_pass_pct" not in group_metrics([rec("id", verdict())])  # plain rows carry none
+    assert search_metrics([], []) == {"level_pass_pct": {}, "found_within_blocks": {}}
