@@ -38,4 +38,4 @@ def test_eval_runs_the_shipped_adapter_without_training(tmp_path):
     cmd_eval(["policy=llm", f"model.adapter={SHIPPED}", f"scenes={scenes}", "eval.limit=1", "engine=hf",
               f"out={tmp_path}", "eval.label=shipped", "eval.figures=0"])
     record = json.loads((tmp_path / "shipped" / "scenes.jsonl").read_text().splitlines()[0])
-    assert record["attempts"][0]["parse_ok"]  # a well-formed answer (it does not plan yet: README)
+    assert record["attempts"][0]["parse_ok"]  # a well-formed answer (plain decoding: 0% held-out ID, README)
