@@ -100,7 +100,6 @@ class CanonicalResult:
     plan: list[list[float]] | None
     distance: float | None
     forms: list[str]
-    verified: int
 
 
 class Canonicaliser:
@@ -110,26 +109,23 @@ class Canonicaliser:
                  decimals: int = DECIMALS) -> None:
         self.densifier, self.kernel = densifier, kernel
         self.distances, self.decimals = tuple(distances), int(decimals)
-        self.verified = 0
 
     def feasible(self, scene: Scene, plan: np.ndarray) -> bool:
         from geomjax.densify import verify_dense
 
-        self.verified += 1
         dense = self.densifier.densify(scene, np.asarray(plan, dtype=np.float64))
         return bool(verify_dense(scene, [dense], self.kernel)[0].get("feasible"))
 
     def canonical(self, scene: Scene, waypoints) -> CanonicalResult:
-        start = self.verified
         try:
-            return self._canonical(scene, np.asarray(waypoints, dtype=np.float64), start)
+            return self._canonical(scene, np.asarray(waypoints, dtype=np.float64))
         finally:
             self.densifier.clear_cache()
 
-    def _canonical(self, scene: Scene, plan: np.ndarray, start: int) -> CanonicalResult:
+    def _canonical(self, scene: Scene, plan: np.ndarray) -> CanonicalResult:
         k, n_open = scene.waypoints_per_opening, len(scene.openings)
         states = self.densifier.densify(scene, plan).states
-        base, used = None, None
+        base, used, targets = None, None, None
         for distance in self.distances:
             targets = anchor_xs(scene, distance)
             idx = anchored_indices(states, targets)
@@ -140,8 +136,7 @@ class Canonicaliser:
                 base, used = cand, distance
                 break
         if base is None:
-            return CanonicalResult(None, None, ["expert"] * n_open, self.verified - start)
-        targets = anchor_xs(scene, used)
+            return CanonicalResult(None, None, ["expert"] * n_open)
         forms = []
         for i in range(n_open):
             pose = passage_pose(scene, i)
@@ -164,7 +159,7 @@ class Canonicaliser:
                     forms.append("centre")
                     continue
             forms.append("expert")
-        return CanonicalResult(base.tolist(), used, forms, self.verified - start)
+        return CanonicalResult(base.tolist(), used, forms)
 
 
 def count_forms(results: Sequence[CanonicalResult]) -> dict[str, int]:
