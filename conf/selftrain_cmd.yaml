@@ -14,6 +14,10 @@ guided_overrides: []       # more decoding.* settings of the search, e.g. ['deco
 sft_preset: cpu            # sft=<preset> of each round's fine-tuning
 sft_epochs: 2              # epochs over the round's found plans
 sft_overrides: []          # more sft.* settings, e.g. ['sft.lr=1e-3']
+replay: null               # demonstrations JSONL trained on beside each round's found plans (e.g. the start adapter's own data); null: the found plans alone
+replay_limit: null         # at most this many replayed demonstrations, the first ones (null: all)
+found_repeat: 1            # each found plan this many times in a round's data with replay (a few dozen finds beside hundreds of demonstrations)
+replay_control: false      # also train the same SFT on the replay alone (round-N/sft-replay, eval/round-N-replay): what the found plans add, apart from more epochs
 llm_prompt: compact        # prompt of every model step (the adapter's own card decides when null)
 llm_engine: vllm           # vllm | hf (vllm falls back to hf where it is not installed)
 model_overrides: []        # model settings of every model step, e.g. ['model=tiny'] for a smoke run

@@ -104,6 +104,9 @@ class WorkerSpec:
     * ``engine``: the ``engine`` group (:class:`lmpolicy.engines.EngineConfig`):
       ``hf`` samples with :func:`lmpolicy.sampling.sample_batch`, ``vllm`` with a
       vLLM engine in the worker's process that serves every synced version.
+    * ``guided``: ``{budget, n, beam}`` of guided rollouts (``rollout.guided_*``), or empty
+      (off): per task one verifier-guided search (:class:`lmpolicy.guided.GuidedDecoder`,
+      at the rollout temperature) whose feasible answer replaces the group's last sample.
     """
 
     model: Mapping[str, Any]
@@ -124,8 +127,10 @@ class WorkerSpec:
     compile_cache: str | None = "auto"
     fault_file: str | None = None
     engine: Mapping[str, Any] = field(default_factory=dict)
+    guided: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "guided", dict(plain_config(self.guided) or {}))
         object.__setattr__(self, "model", dict(plain_config(self.model) or {}))
         object.__setattr__(self, "lora", dict(plain_config(self.lora) or {}))
         object.__setattr__(self, "engine", dict(plain_config(self.engine) or {}))
@@ -403,21 +408,100 @@ class RolloutWorker:
         stops = set(self.stop_ids)
         prefill = self.spec.prefill or ""
         texts = {t.index: [prefill + self._decode(c.ids, stops) for c in samples[t.index]] for t in tasks}
+        ids = {t.index: [list(c.ids) for c in samples[t.index]] for t in tasks}
+        logprobs = {t.index: [list(c.logprobs) for c in samples[t.index]] for t in tasks}
+        finished = {t.index: [bool(c.finished) for c in samples[t.index]] for t in tasks}
+        guided = self._guided(tasks, scenes, prompts, seed) if self.spec.guided else {}
+        for index, (text, completion, lps, _) in guided.items():
+            if completion is not None:  # the search's feasible answer takes the last sample's place
+                texts[index][-1], ids[index][-1], logprobs[index][-1], finished[index][-1] = text, completion, lps, True
         rewards, scores, score_s = self.score_groups([scenes[t.index] for t in tasks],
                                                      [texts[t.index] for t in tasks])
         score_share = score_s / len(tasks)
         groups = []
         for k, task in enumerate(tasks):
-            group = samples[task.index]
+            timings = {"generate_s": gen_share[task.index], "score_s": score_share,
+                       "completion_tokens": float(sum(len(c) for c in ids[task.index]))}
+            if task.index in guided:
+                text, completion, _, result = guided[task.index]
+                timings.update(guided_s=result.seconds, guided_blocks=float(result.blocks_sampled),
+                               guided_found=float(completion is not None))
+                if completion is not None:
+                    scores[k][-1]["guided"] = True
             groups.append(RolloutGroup(
                 index=task.index, scene_id=scenes[task.index].id, prompt_ids=prompts[task.index],
-                completion_ids=[c.ids for c in group], sampling_logprobs=[c.logprobs for c in group],
-                finished=[c.finished for c in group], texts=texts[task.index],
+                completion_ids=ids[task.index], sampling_logprobs=logprobs[task.index],
+                finished=finished[task.index], texts=texts[task.index],
                 rewards=rewards[k], scores=scores[k],
-                adapter_version=self.version, worker_id=self.worker_id,
-                timings={"generate_s": gen_share[task.index], "score_s": score_share,
-                         "completion_tokens": float(sum(len(c.ids) for c in group))}))
+                adapter_version=self.version, worker_id=self.worker_id, timings=timings))
         return sorted(groups, key=lambda g: g.index)
+
+    def _guided(self, tasks: Sequence[RolloutTask], scenes: Mapping[int, Scene],
+                prompts: Mapping[int, list[int]], seed: int) -> dict[int, tuple]:
+        """One verifier-guided search per task: {index: (text, completion ids or None when
+        nothing feasible was found, their log-probs, GuidedResult)}.
+
+        Why: at T=1 whole answers almost never get through every opening (pass@16 was 0 of 400
+        on validation) while a search over the same policy's blocks often does; its answer
+        gives a group a feasible member to rank the samples against. The completion is the
+        answer's text after the prefill, tokenised as SFT would, ending with the end of turn;
+        its log-probs are the current policy's at the rollout temperature (one forward pass),
+        so the sampler-versus-learner check stays meaningful.
+        """
+        from dataclasses import asdict
+
+        from lmpolicy.guided import GuidedConfig, GuidedError
+
+        g = self.spec.guided
+        try:
+            cfg = GuidedConfig(n=int(g["n"]), beam=int(g["beam"]), budget=int(g["budget"]),
+                               temperature=self.spec.temperature, top_p=self.spec.top_p,
+                               top_k=self.spec.top_k, seed=int(seed) % (2**31))
+        except GuidedError as err:
+            raise RolloutConfigError(f"rollout.guided_*: {err}") from None
+        by_id = {scenes[t.index].id: t.messages for t in tasks}
+
+        class _TaskPrompts:  # the decoder asks for messages by scene: the tasks' own
+            @staticmethod
+            def messages(scene: Scene, note: str | None = None) -> list:
+                return by_id[scene.id]
+
+        decoder = self._guided_decoder(cfg, _TaskPrompts(), asdict(self.gen_cfg))
+        prefill = self.spec.prefill or ""
+        out: dict[int, tuple] = {}
+        with eval_mode(self.loaded.model):
+            for t in tasks:
+                scene = scenes[t.index]
+                if cfg.budget < len(scene.openings):
+                    raise RolloutConfigError(f"rollout.guided_budget={cfg.budget}: smaller than one block "
+                                             f"per opening (scene {scene.id} has {len(scene.openings)})")
+                result = decoder.solve(scene)
+                text = result.text + "\n"
+                if not result.feasible or not text.startswith(prefill):
+                    out[t.index] = (text, None, None, result)
+                    continue
+                body = self.tokenizer.encode(text[len(prefill):], add_special_tokens=False)
+                completion = [int(i) for i in body] + [int(self.stop_ids[0])]
+                out[t.index] = (text, completion, self._policy_logprobs(prompts[t.index], completion), result)
+        return out
+
+    def _guided_decoder(self, cfg: Any, prompts: Any, generation: Mapping[str, Any]) -> Any:
+        """The decoder of guided rollouts (tests plant a block sampler here)."""
+        from lmpolicy.guided import GuidedDecoder
+
+        return GuidedDecoder(cfg, prompts, self.scorer, loaded=self.loaded, engine=self.engine,
+                             generation=generation)
+
+    def _policy_logprobs(self, prompt: Sequence[int], completion: Sequence[int]) -> list[float]:
+        """Log-probs of ``completion`` after ``prompt`` under the current adapter, logits
+        divided by the rollout temperature (as the sampler's and the learner's)."""
+        device = self.loaded.device
+        ids = torch.tensor([list(prompt) + list(completion)], device=device)
+        with torch.no_grad():
+            logits = self.loaded.model(input_ids=ids, use_cache=False).logits[0, len(prompt) - 1:-1].float()
+        logp = torch.log_softmax(logits / float(self.spec.temperature), dim=-1)
+        target = torch.tensor(list(completion), device=device)[:, None]
+        return logp.gather(-1, target)[:, 0].tolist()
 
     def _sample_hf(self, tasks: Sequence[RolloutTask], prompts: Mapping[int, list[int]],
                    group_size: int, seed: int) -> tuple[dict[int, list], dict[int, float]]:

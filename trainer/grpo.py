@@ -85,7 +85,8 @@ LOG_COLUMNS = ("version", "reward", "reward_std", "frac_reward_zero_std", "kl", 
                "rows/skipped", "grad_norm", "lr",
                "completions/mean_length", "completions/clipped_ratio", "parse_rate",
                "success_rate", *[f"violation/{v}" for v in VIOLATIONS], "groups_kept",
-               "time/rollout", "time/generate", "time/score", "time/learn", "time/sync", "time/step")
+               "time/rollout", "time/generate", "time/score", "time/learn", "time/sync", "time/step",
+               "guided/found", "success_rate/sampled", "time/guided")
 
 
 def step_scene_indices(n_scenes: int, per_step: int, seed: int, step: int) -> list[int]:
@@ -311,6 +312,8 @@ class GRPOTrainer:
                           top_k=gc.top_k, max_new_tokens=gc.max_new_tokens, prefill=rc.prefill,
                           batch_size=rc.batch_size, scoring=self.scoring, threads=threads,
                           reward_fn=rc.reward_fn, progress_weight=rc.progress_weight,
+                          guided={"budget": rc.guided_budget, "n": rc.guided_n, "beam": rc.guided_beam}
+                          if rc.guided_budget else {},
                           compile_cache=self.compile_cache(),
                           engine=plain(self.cfg.get("engine") or {}))
 

@@ -178,4 +178,10 @@ def group_metrics(groups: Sequence[RolloutGroup]) -> dict[str, float]:
            "time/generate": float(sum(g.timings.get("generate_s", 0.0) for g in groups)),
            "time/score": float(sum(g.timings.get("score_s", 0.0) for g in groups))}
     out.update({f"violation/{v}": kinds.get(v, 0) / n for v in VIOLATIONS})
+    # Guided rollouts (rollout.guided_budget): a found answer is not a sample of the policy,
+    # so the policy's own success is reported apart (success_rate/sampled).
+    sampled = [s for s in scores if not s.get("guided")]
+    out["success_rate/sampled"] = sum(bool(s.get("feasible")) for s in sampled) / max(1, len(sampled))
+    out["guided/found"] = (float(np.mean([g.timings.get("guided_found", 0.0) for g in groups])) if groups else 0.0)
+    out["time/guided"] = float(sum(g.timings.get("guided_s", 0.0) for g in groups))
     return out

@@ -214,9 +214,18 @@ class RolloutConfig:
     progress_weight: float = setting(0.0,
                                      "reward shaping: (1 - w) R + w * (openings passed before the first "
                                      "failing waypoint) / openings; 0: the paper's R = 1 / (1 + alpha C)")
+    guided_budget: int = setting(0,
+                                 "guided rollouts: per task and step one verifier-guided search "
+                                 "(lmpolicy/guided.py) of at most this many sampled blocks; a feasible "
+                                 "answer it finds replaces the group's last completion; 0: off")
+    guided_n: int = setting(8, "guided rollouts: candidate blocks sampled for each kept prefix")
+    guided_beam: int = setting(2, "guided rollouts: prefixes kept after each level (<= guided_n)")
 
     def __post_init__(self) -> None:
         checks = [
+            (self.guided_budget >= 0, "guided_budget", "must be >= 0 (0: off)"),
+            (self.guided_n >= 1, "guided_n", "must be >= 1"),
+            (1 <= self.guided_beam <= self.guided_n, "guided_beam", "must be in [1, rollout.guided_n]"),
             (self.num_workers >= 0, "num_workers", "must be >= 0 (0: in-process)"),
             (self.cpus_per_worker is None or self.cpus_per_worker > 0, "cpus_per_worker",
              "null or > 0 (fractions allowed)"),

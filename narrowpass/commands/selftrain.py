@@ -8,8 +8,16 @@ Round N (``conf/selftrain_cmd.yaml``):
 1. the N-th slice of the training scenes, ``scenes_per_round`` of them (fresh scenes each round);
 2. ``narrowpass eval decoding=guided`` of the current adapter on them;
 3. the feasible answers as demonstrations (``round-N/found.jsonl``: scene and waypoints);
-4. ``narrowpass sft sft.init_adapter=<current>`` on them: the next adapter;
+4. ``narrowpass sft sft.init_adapter=<current>`` on them: the next adapter; with ``replay=DEMOS``
+   the demonstrations are trained on beside them (``round-N/train.jsonl``);
 5. plain decoding of it on the validation scenes (``eval/round-N``), beside the start (``eval/start``).
+
+Why replay: the plans a search finds are the scenes the policy already nearly solves (in the
+first canonical round, 18 of 24 were two-opening scenes), and SFT on them alone taught the
+model six-row answers (validation parse fell from 97.5% to 75%, every miss a wrong row count).
+Replaying the demonstrations keeps the answer's shape; ``replay_control=true`` trains the same
+SFT on the replay alone (``round-N/sft-replay``, evaluated as ``eval/round-N-replay``) so that
+what the found plans add is measured apart from what more epochs on the demonstrations add.
 
 A round that finds nothing ends the loop (there is nothing to train on), and says so.
 ``selftrain.json`` has, per round: scenes searched, plans found, blocks and tokens sampled,
@@ -47,6 +55,19 @@ def found_plans(search_dir: Path, dest: Path) -> int:
     return len(kept)
 
 
+def mixed_data(found: Path | None, replay: Path | None, limit: int | None, dest: Path, repeat: int = 1) -> int:
+    """``found`` ``repeat`` times (None: no found plans) plus the first ``limit`` (all when None)
+    records of ``replay`` in ``dest``; the number of replayed records. Repeating the found plans
+    keeps a few dozen of them from drowning among hundreds of replayed demonstrations."""
+    lines = [ln for ln in found.read_text().splitlines() if ln.strip()] * repeat if found is not None else []
+    replayed: list[str] = []
+    if replay is not None:
+        replayed = [ln for ln in replay.read_text().splitlines() if ln.strip()]
+        replayed = replayed[:limit] if limit is not None else replayed
+    dest.write_text("".join(ln + "\n" for ln in [*lines, *replayed]))
+    return len(replayed)
+
+
 def lora_overrides(adapter: Path) -> list[str]:
     """The ``sft.*`` LoRA shape of ``adapter`` (rank, alpha, targets, top layers), so that
     ``sft.init_adapter`` continues it whatever preset the round trains with."""
@@ -82,6 +103,16 @@ def cmd_selftrain(overrides) -> Path:
     for key in ("rounds", "scenes_per_round", "guided_budget", "sft_epochs"):
         if int(cfg[key]) < 1:
             raise UsageError(f"{key}={cfg[key]}: must be at least 1")
+    replay = Path(str(cfg.replay)) if cfg.replay else None
+    if replay is not None and not replay.is_file():
+        raise UsageError(f"replay={replay}: no such file")
+    replay_limit = None if cfg.replay_limit is None else int(cfg.replay_limit)
+    if replay_limit is not None and replay_limit < 1:
+        raise UsageError(f"replay_limit={cfg.replay_limit}: must be at least 1 (null: all of replay)")
+    if int(cfg.found_repeat) < 1:
+        raise UsageError(f"found_repeat={cfg.found_repeat}: must be at least 1")
+    if cfg.replay_control and replay is None:
+        raise UsageError("replay_control=true needs replay=DEMOS (the control trains on the replay alone)")
     engine = resolve_engine_name(str(cfg.llm_engine))
     model = [str(o) for o in cfg.model_overrides]
     prompt = [f"prompt={cfg.llm_prompt}"] if cfg.llm_prompt else []
@@ -127,11 +158,27 @@ def cmd_selftrain(overrides) -> Path:
             write_report()
             break
         sft_dir = folder / "sft"
-        train = [["sft", f"data={folder / 'found.jsonl'}", f"out={sft_dir}", f"sft={cfg.sft_preset}", *prompt,
-                  *model, f"sft.epochs={int(cfg.sft_epochs)}", f"sft.init_adapter={adapter}", "sft.limit=null",
-                  *lora_overrides(adapter), "resume=true", *map(str, cfg.sft_overrides)]]
-        run_stages([Stage(f"round {rnd}: SFT on found plans", train + evaluate(sft_dir / "adapter", f"round-{rnd}"))],
-                   log, run_step, job="selftrain")
+        train_data = folder / "found.jsonl"
+        if replay is not None:
+            train_data = folder / "train.jsonl"
+            entry["replayed"] = mixed_data(folder / "found.jsonl", replay, replay_limit, train_data,
+                                           repeat=int(cfg.found_repeat))
+
+        def sft(data_file: Path, dest: Path) -> list[str]:
+            return ["sft", f"data={data_file}", f"out={dest}", f"sft={cfg.sft_preset}", *prompt, *model,
+                    f"sft.epochs={int(cfg.sft_epochs)}", f"sft.init_adapter={adapter}", "sft.limit=null",
+                    *lora_overrides(adapter), "resume=true", *map(str, cfg.sft_overrides)]
+
+        if cfg.replay_control:
+            control = folder / "sft-replay"
+            control_data = folder / "replay.jsonl"
+            mixed_data(None, replay, replay_limit, control_data)
+            run_stages([Stage(f"round {rnd}: SFT on the replay alone (control)",
+                              [sft(control_data, control)] + evaluate(control / "adapter", f"round-{rnd}-replay"))],
+                       log, run_step, job="selftrain")
+            entry["val_replay_only"] = _summary(out / "eval" / f"round-{rnd}-replay")
+        run_stages([Stage(f"round {rnd}: SFT on found plans", [sft(train_data, sft_dir)]
+                          + evaluate(sft_dir / "adapter", f"round-{rnd}"))], log, run_step, job="selftrain")
         adapter = sft_dir / "adapter"
         entry["adapter_out"] = str(adapter)
         entry["val"] = _summary(out / "eval" / f"round-{rnd}")

@@ -90,3 +90,52 @@ def test_bad_input_is_named(tmp_path):
     (tmp_path / "d.jsonl").write_text("")
     with pytest.raises(UsageError, match="not a LoRA adapter folder"):
         selftrain_mod.cmd_selftrain([f"data={tmp_path / 'd.jsonl'}", f"adapter={tmp_path}"])
+
+
+def test_mixed_data_repeats_found_plans_and_caps_the_replay(tmp_path):
+    _write(tmp_path / "found.jsonl", [{"k": "f0"}, {"k": "f1"}])
+    _write(tmp_path / "demos.jsonl", [{"k": f"d{i}"} for i in range(5)])
+    dest = tmp_path / "mix.jsonl"
+    assert selftrain_mod.mixed_data(tmp_path / "found.jsonl", tmp_path / "demos.jsonl", 3, dest, repeat=2) == 3
+    assert [json.loads(ln)["k"] for ln in dest.read_text().splitlines()] == ["f0", "f1", "f0", "f1", "d0", "d1", "d2"]
+    assert selftrain_mod.mixed_data(None, tmp_path / "demos.jsonl", None, dest) == 5
+    assert [json.loads(ln)["k"] for ln in dest.read_text().splitlines()] == [f"d{i}" for i in range(5)]
+
+
+def test_replay_trains_beside_the_found_plans_and_the_control_on_the_replay_alone(setup, monkeypatch):
+    tmp_path, args, ran = setup
+
+    def planted(search_dir, dest):
+        scenes = [json.loads(line) for line in (search_dir.parent / "scenes.jsonl").read_text().splitlines()]
+        _write(dest, [{"scene": r["scene"], "waypoints": SFT_DEMO} for r in scenes])
+        return len(scenes)
+
+    monkeypatch.setattr(selftrain_mod, "found_plans", planted)
+    _write(tmp_path / "demos.jsonl", [{"scene": sft_scene(20 + i), "waypoints": SFT_DEMO} for i in range(2)])
+    selftrain_mod.cmd_selftrain([*args, "rounds=1", f"replay={tmp_path / 'demos.jsonl'}", "found_repeat=2",
+                                 "replay_control=true"])
+    report = json.loads((tmp_path / "st" / "selftrain.json").read_text())
+    (only,) = report["rounds"]
+    assert only["replayed"] == 2 and only["val"]["n"] == 1 and only["val_replay_only"]["n"] == 1
+    round_dir = tmp_path / "st" / "round-1"
+    assert len((round_dir / "train.jsonl").read_text().splitlines()) == 2 * 1 + 2
+    assert len((round_dir / "replay.jsonl").read_text().splitlines()) == 2
+    sfts = [a for a in ran if a[0] == "sft"]
+    assert [next(x for x in a if x.startswith("data=")) for a in sfts] == [
+        f"data={round_dir / 'replay.jsonl'}", f"data={round_dir / 'train.jsonl'}"]
+    assert all(f"sft.init_adapter={tmp_path / 'start'}" in a for a in sfts)
+    assert (round_dir / "sft-replay" / "adapter" / "adapter_config.json").is_file()
+
+
+def test_bad_replay_settings_are_named(tmp_path):
+    (tmp_path / "d.jsonl").write_text("")
+    save_random_b_adapter(tiny_model_cfg(), tmp_path / "a")
+    base = [f"data={tmp_path / 'd.jsonl'}", f"adapter={tmp_path / 'a'}", f"out={tmp_path / 'o'}"]
+    with pytest.raises(UsageError, match="replay=.*no such file"):
+        selftrain_mod.cmd_selftrain([*base, f"replay={tmp_path / 'none.jsonl'}"])
+    with pytest.raises(UsageError, match="replay_control=true needs replay"):
+        selftrain_mod.cmd_selftrain([*base, "replay_control=true"])
+    with pytest.raises(UsageError, match="found_repeat=0"):
+        selftrain_mod.cmd_selftrain([*base, "found_repeat=0"])
+    with pytest.raises(UsageError, match="replay_limit=0"):
+        selftrain_mod.cmd_selftrain([*base, f"replay={tmp_path / 'd.jsonl'}", "replay_limit=0"])

@@ -437,3 +437,75 @@ def test_the_kv_cache_goes_under_the_keyword_the_model_takes():
 
     assert cache_keyword(New()) == "cache" and cache_keyword(Old()) == "past_key_values"
     assert cache_keyword(Wrapped(Old())) == "past_key_values"
+
+
+# ------------------------------------------------------------------------------------
+# guided rollouts (rollout.guided_budget)
+
+
+class _Block:
+    def __init__(self, text: str):
+        self.text, self.n_tokens = text, 4
+
+
+def _planted_worker(monkeypatch, block: str) -> RolloutWorker:
+    """A guided worker whose block sampler always writes ``block`` after the prefix."""
+    from lmpolicy.guided import GuidedDecoder
+
+    guided = RolloutWorker(replace(SPEC, guided={"budget": 4, "n": 2, "beam": 1}))
+
+    def decoder(cfg, prompts, generation):
+        def sample(messages, prefill, rows, n, seed):
+            assert messages in [t.messages for t in TASKS[:2]]
+            return [_Block(prefill + block) for _ in range(n)]
+        return GuidedDecoder(cfg, prompts, guided.scorer, sample=sample)
+
+    monkeypatch.setattr(guided, "_guided_decoder", decoder)
+    return guided
+
+
+def test_guided_rollouts_put_a_found_answer_in_the_last_place(worker, monkeypatch):
+    from trainer.grpo_batch import Row, collate_rows, completion_logprobs, group_metrics
+
+    guided = _planted_worker(monkeypatch, "3.0,2.0,0.0")  # through w-0's and w-1's openings
+    plain = worker.rollout(TASKS[:2], G, seed=5)
+    groups = guided.rollout(TASKS[:2], G, seed=5)
+    tok, stops = guided.tokenizer, stop_token_ids(guided.tokenizer)
+    for p, g in zip(plain, groups, strict=True):
+        assert g.completion_ids[:-1] == p.completion_ids[:-1] and g.texts[:-1] == p.texts[:-1]
+        assert g.texts[-1] == "x,y,phi\n3.0,2.0,0.0\n" and g.finished[-1]
+        assert g.scores[-1]["feasible"] and g.scores[-1]["guided"] and g.rewards[-1] == 1.0
+        assert not any(s.get("guided") for s in g.scores[:-1])
+        ids = g.completion_ids[-1]
+        assert ids[-1] == stops[0] and tok.decode(ids[:-1]) == g.texts[-1]
+        assert g.timings["guided_found"] == 1.0 and g.timings["guided_blocks"] >= 1
+        # the sampler's log-probs of the found answer are the learner's, computed its own way
+        batch = collate_rows([Row(g.prompt_ids, ids, g.sampling_logprobs[-1], 1.0)], tok.pad_token_id,
+                             torch.device("cpu"))
+        with torch.no_grad():
+            learner = completion_logprobs(guided.loaded.model, batch, TEMPERATURE)[0][0, :len(ids)]
+        np.testing.assert_allclose(g.sampling_logprobs[-1], learner.numpy(), atol=1e-4)
+    metrics = group_metrics(groups)
+    assert metrics["guided/found"] == 1.0 and metrics["time/guided"] >= 0.0
+    sampled = [s for g in groups for s in g.scores[:-1]]
+    assert metrics["success_rate/sampled"] == sum(s["feasible"] for s in sampled) / len(sampled)
+
+
+def test_guided_rollouts_that_find_nothing_leave_the_group_as_sampled(worker, monkeypatch):
+    guided = _planted_worker(monkeypatch, "3.0,3.9,0.0")  # into the wall above every opening
+    plain = worker.rollout(TASKS[:2], G, seed=5)
+    groups = guided.rollout(TASKS[:2], G, seed=5)
+    assert_groups_equal(plain, groups)
+    assert all(g.timings["guided_found"] == 0.0 for g in groups)
+
+
+def test_guided_rollout_settings_are_checked():
+    from trainer.grpo_config import GRPOError, RolloutConfig
+
+    with pytest.raises(GRPOError, match="guided_beam"):
+        RolloutConfig(guided_budget=8, guided_n=2, guided_beam=3)
+    with pytest.raises(GRPOError, match="guided_budget"):
+        RolloutConfig(guided_budget=-1)
+    tiny_budget = RolloutWorker(replace(SPEC, guided={"budget": 0, "n": 1, "beam": 1}))
+    with pytest.raises(RolloutConfigError, match="rollout.guided"):
+        tiny_budget.rollout(TASKS[:1], G, seed=5)
