@@ -12,6 +12,7 @@ into a bool by accident (``"false"`` is rejected for a bool field, not read as `
 
 from __future__ import annotations
 
+import numbers
 import os
 import types
 import typing
@@ -58,7 +59,11 @@ def _convert(value, hint):
             raise TypeError("expected true or false")
         return value
     if hint is int:
-        if isinstance(value, bool) or isinstance(value, str) or float(value) != int(value):
+        if isinstance(value, bool) or isinstance(value, str):
+            raise TypeError("expected an integer")
+        if isinstance(value, numbers.Integral):  # exact, however large (a float would round it)
+            return int(value)
+        if float(value) != int(value):
             raise TypeError("expected an integer")
         return int(value)
     if hint is float:

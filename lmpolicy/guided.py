@@ -128,7 +128,9 @@ class GuidedDecoder:
 
     def _seed(self, scene: Scene, level: int, beam: int) -> int:
         digest = sum((i + 1) * ord(c) for i, c in enumerate(scene.id)) % 1_000_003
-        return (self.cfg.seed * 1_000_003 + digest) * 10_007 + level * 101 + beam
+        # below 2**40: the sampler seeds torch with seed * 1_000_003 + batch, which must stay a
+        # signed 64-bit integer (search seeds below ~100 give the same values as without the bound)
+        return ((self.cfg.seed * 1_000_003 + digest) * 10_007 + level * 101 + beam) % (2**40)
 
     def _check(self, scene: Scene, texts: Sequence[str], rows: int, last: bool) -> list[Candidate]:
         """Verify candidate prefixes of ``rows`` rows (the whole answer at the last level)."""

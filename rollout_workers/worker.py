@@ -456,7 +456,7 @@ class RolloutWorker:
         try:
             cfg = GuidedConfig(n=int(g["n"]), beam=int(g["beam"]), budget=int(g["budget"]),
                                temperature=self.spec.temperature, top_p=self.spec.top_p,
-                               top_k=self.spec.top_k, seed=int(seed) % (2**31))
+                               top_k=self.spec.top_k, seed=int(seed) % 1_000_003)
         except GuidedError as err:
             raise RolloutConfigError(f"rollout.guided_*: {err}") from None
         by_id = {scenes[t.index].id: t.messages for t in tasks}

@@ -12,6 +12,10 @@ Round N (``conf/selftrain_cmd.yaml``):
    the demonstrations are trained on beside them (``round-N/train.jsonl``);
 5. plain decoding of it on the validation scenes (``eval/round-N``), beside the start (``eval/start``).
 
+``canonical=true`` rewrites the found plans into the canonical rows first (``narrowpass augment
+canonical=true transforms=[]``, ``round-N/canon``): a search samples its blocks at T=1, so the
+rows it keeps are one feasible chain among many, the blur canonical demonstrations removed.
+
 Why replay: the plans a search finds are the scenes the policy already nearly solves (in the
 first canonical round, 18 of 24 were two-opening scenes), and SFT on them alone taught the
 model six-row answers (validation parse fell from 97.5% to 75%, every miss a wrong row count).
@@ -158,10 +162,19 @@ def cmd_selftrain(overrides) -> Path:
             write_report()
             break
         sft_dir = folder / "sft"
-        train_data = folder / "found.jsonl"
+        found_file = folder / "found.jsonl"
+        if cfg.canonical:  # the found plans in the canonical demonstrations' rows (where they verify)
+            canon = [["augment", f"data={found_file}", f"out={folder / 'canon'}", "canonical=true", "transforms=[]"]]
+            run_stages([Stage(f"round {rnd}: canonical rows of the found plans", canon)], log, run_step,
+                       job="selftrain")
+            found_file = folder / "canon" / "train.jsonl"
+            manifest = folder / "canon" / "manifest.json"
+            if manifest.is_file():
+                entry["canonical_openings"] = json.loads(manifest.read_text()).get("canonical_openings")
+        train_data = found_file
         if replay is not None:
             train_data = folder / "train.jsonl"
-            entry["replayed"] = mixed_data(folder / "found.jsonl", replay, replay_limit, train_data,
+            entry["replayed"] = mixed_data(found_file, replay, replay_limit, train_data,
                                            repeat=int(cfg.found_repeat))
 
         def sft(data_file: Path, dest: Path) -> list[str]:

@@ -82,6 +82,9 @@ def test_ill_typed_values_are_rejected_naming_the_field(cls, group, key, value):
 def test_optional_and_unknown_fields():
     assert EvalSettings.from_cfg({"limit": None, "label": "sft"}).label == "sft"
     assert EvalSettings.from_cfg({"limit": 3}).limit == 3
+    big = 2**53 + 1  # a float cannot hold it: an integer setting keeps it exactly
+    assert EvalSettings.from_cfg({"limit": big}).limit == big
+    assert EvalSettings.from_cfg({"limit": 3.0}).limit == 3
     with pytest.raises(UsageError, match="eval.bogus: unknown setting"):
         EvalSettings.from_cfg({"bogus": 1})
     with pytest.raises(ValueError, match="verifier.dtype must be float32 or float64"):

@@ -163,3 +163,18 @@ def test_eval_decoding_guided_is_a_row_of_its_own(tmp_path):
     assert main(["eval", "policy=llm", "model=tiny", "decoding=guided", "decoding.budget=1",
                  f"scenes={scenes}", f"out={tmp_path / 'y'}"]) == 2  # one line, before the model loads
     assert not (tmp_path / "y").exists()
+
+
+@given(seed=st.integers(0, 2**31), level=st.integers(0, 8), beam=st.integers(0, 8))
+@settings(max_examples=50, deadline=None)
+def test_block_seeds_fit_a_generation_seed_whatever_the_search_seed(seed, level, beam):
+    """generation.seed is a signed 64-bit integer: a GRPO step's seed must not overflow it."""
+    from lmpolicy.model_config import GenerationConfig
+
+    decoder = GuidedDecoder(GuidedConfig(seed=seed), PromptBuilder(), None, sample=lambda *a: [])
+    value = decoder._seed(parse_scene(sft_scene(0)), level, beam)
+    assert 0 <= value < 2**40 and value * 1_000_003 + 64 < 2**63  # torch.manual_seed in generation
+    assert GenerationConfig.from_cfg({"seed": value}).seed == value
+    if seed == 0:  # small search seeds keep the seeds every measured guided row used
+        digest = sum((i + 1) * ord(c) for i, c in enumerate(sft_scene(0)["id"])) % 1_000_003
+        assert value == digest * 10_007 + level * 101 + beam

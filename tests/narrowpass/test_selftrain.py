@@ -113,11 +113,16 @@ def test_replay_trains_beside_the_found_plans_and_the_control_on_the_replay_alon
     monkeypatch.setattr(selftrain_mod, "found_plans", planted)
     _write(tmp_path / "demos.jsonl", [{"scene": sft_scene(20 + i), "waypoints": SFT_DEMO} for i in range(2)])
     selftrain_mod.cmd_selftrain([*args, "rounds=1", f"replay={tmp_path / 'demos.jsonl'}", "found_repeat=2",
-                                 "replay_control=true"])
+                                 "replay_control=true", "canonical=true"])
     report = json.loads((tmp_path / "st" / "selftrain.json").read_text())
     (only,) = report["rounds"]
     assert only["replayed"] == 2 and only["val"]["n"] == 1 and only["val_replay_only"]["n"] == 1
     round_dir = tmp_path / "st" / "round-1"
+    # the found plan went through `narrowpass augment canonical=true`, twice into the round's data
+    (canon,) = (round_dir / "canon" / "train.jsonl").read_text().splitlines()
+    assert sum(only["canonical_openings"].values()) == len(sft_scene(0)["openings"])
+    assert (round_dir / "train.jsonl").read_text().splitlines()[:2] == [canon, canon]
+    assert any(a[0] == "augment" and "canonical=true" in a for a in ran)
     assert len((round_dir / "train.jsonl").read_text().splitlines()) == 2 * 1 + 2
     assert len((round_dir / "replay.jsonl").read_text().splitlines()) == 2
     sfts = [a for a in ran if a[0] == "sft"]
