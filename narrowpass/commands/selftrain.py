@@ -177,10 +177,10 @@ def cmd_selftrain(overrides) -> Path:
             entry["replayed"] = mixed_data(found_file, replay, replay_limit, train_data,
                                            repeat=int(cfg.found_repeat))
 
-        def sft(data_file: Path, dest: Path) -> list[str]:
+        def sft(data_file: Path, dest: Path, start: Path = adapter) -> list[str]:
             return ["sft", f"data={data_file}", f"out={dest}", f"sft={cfg.sft_preset}", *prompt, *model,
-                    f"sft.epochs={int(cfg.sft_epochs)}", f"sft.init_adapter={adapter}", "sft.limit=null",
-                    *lora_overrides(adapter), "resume=true", *map(str, cfg.sft_overrides)]
+                    f"sft.epochs={int(cfg.sft_epochs)}", f"sft.init_adapter={start}", "sft.limit=null",
+                    *lora_overrides(start), "resume=true", *map(str, cfg.sft_overrides)]
 
         if cfg.replay_control:
             control = folder / "sft-replay"
