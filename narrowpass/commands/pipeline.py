@@ -322,8 +322,8 @@ def cmd_pipeline(overrides) -> Path:
     (out / "pipeline_config.json").write_text(json.dumps(plain, indent=1) + "\n")
     log = StageLog(out / "stages.json")
 
-    def report() -> None:
-        path = write_report(out, plain, [s.name for s in stages], held_out_curve(cfg))
+    def report(writing: tuple[str, ...] = ()) -> None:
+        path = write_report(out, plain, [s.name for s in stages], held_out_curve(cfg), writing=writing)
         if cfg.report_copy:
             copy = Path(str(cfg.report_copy))
             copy.parent.mkdir(parents=True, exist_ok=True)
@@ -333,11 +333,10 @@ def cmd_pipeline(overrides) -> Path:
         def ship_best() -> None:
             from narrowpass.eval.ship import ship
 
-            report()
+            report(writing=("ship",))  # the card's table: this stage is the one writing it
             learning = json.loads((out / "learning.json").read_text())
             command = "narrowpass pipeline " + " ".join(overrides)
-            # the card's table: every stage but this one is done, and this one is writing it
-            table = (out / "table.md").read_text().replace("(partial: ship to go)", "(complete)", 1)
+            table = (out / "table.md").read_text()
             ship(learning, adapters, Path(str(cfg.ship_to)), table, command)
 
         stages.append(Stage("ship", [ship_best]))

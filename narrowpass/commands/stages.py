@@ -106,9 +106,10 @@ class StageLog:
         self._write()
 
     def add_time(self, stage: str, seconds: float) -> None:
-        entry = self.data["stages"].get(stage) or {"seconds": 0.0, "finished": False}
-        entry["seconds"] = round(float(entry["seconds"]) + seconds, 1)
-        self.data["stages"][stage] = entry
+        """Time of a stage that stopped before its end: unfinished now, whatever an earlier run
+        (with other command lines in the same folder) recorded."""
+        entry = self.data["stages"].get(stage) or {"seconds": 0.0}
+        self.data["stages"][stage] = {"seconds": round(float(entry["seconds"]) + seconds, 1), "finished": False}
         self._write()
 
     def _write(self) -> None:

@@ -130,8 +130,10 @@ def targets(held_out: Mapping[str, Mapping]) -> dict:
 
 
 def build_report(out: Path, cfg: Mapping, stage_names: Sequence[str], curve: Sequence[int], *,
-                 held_out: Mapping[str, dict] | None = None, val: Mapping[str, dict] | None = None) -> dict:
-    """The report as a dict; ``held_out`` / ``val``: the rows when the caller has read them."""
+                 held_out: Mapping[str, dict] | None = None, val: Mapping[str, dict] | None = None,
+                 writing: Sequence[str] = ()) -> dict:
+    """The report as a dict; ``held_out`` / ``val``: the rows when the caller has read them;
+    ``writing``: stages counted as finished (the one writing this report, e.g. ``ship``)."""
     held_out = read_rows(out / "eval") if held_out is None else held_out
     val = read_rows(out / "eval-val") if val is None else val
     stages = (_read_json(out / "stages.json") or {}).get("stages") or {}
@@ -148,7 +150,7 @@ def build_report(out: Path, cfg: Mapping, stage_names: Sequence[str], curve: Seq
     return {
         "recipe": "narrowpass pipeline", "config": dict(cfg),
         "stages": {name: stages.get(name) for name in stage_names},
-        "complete": all((stages.get(n) or {}).get("finished") for n in stage_names),
+        "complete": all(n in writing or (stages.get(n) or {}).get("finished") for n in stage_names),
         "seconds_total": round(sum(float((s or {}).get("seconds") or 0) for s in stages.values()), 1),
         "held_out": summaries,
         "validation": {label: _summary(m, "id") for label, m in val.items()},
@@ -229,16 +231,19 @@ def _curve_table(points: Sequence[Mapping]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(out: Path, cfg: Mapping, stage_names: Sequence[str], curve: Sequence[int]) -> Path:
-    """Rewrite ``learning.json``, ``table.md`` and ``learning.png`` under ``out``."""
+def write_report(out: Path, cfg: Mapping, stage_names: Sequence[str], curve: Sequence[int], *,
+                 writing: Sequence[str] = ()) -> Path:
+    """Rewrite ``learning.json``, ``table.md`` and ``learning.png`` under ``out``; ``writing``:
+    stages counted as finished (the ship stage writes the card's table as the recipe's last step)."""
     held_out, val = read_rows(out / "eval"), read_rows(out / "eval-val")
-    report = build_report(out, cfg, stage_names, curve, held_out=held_out, val=val)
+    report = build_report(out, cfg, stage_names, curve, held_out=held_out, val=val, writing=writing)
     path = out / "learning.json"
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(report, indent=1) + "\n")
     os.replace(tmp, path)
     screen = cfg.get("held_out") is False
-    to_go = ", ".join(n for n in stage_names if not (report["stages"].get(n) or {}).get("finished"))
+    to_go = ", ".join(n for n in stage_names
+                      if n not in writing and not (report["stages"].get(n) or {}).get("finished"))
     scenes = (f"Validation scenes: {cfg.get('n_val')} ID (seed {cfg.get('seed_val')})" if screen else
               f"Held-out scenes: {cfg.get('n_eval_id')} ID + {cfg.get('n_eval_ood')} OOD "
               f"(seeds {cfg.get('seed_eval_id')} / {cfg.get('seed_eval_ood')})")

@@ -82,6 +82,11 @@ def test_a_kill_midway_keeps_the_finished_steps(tmp_path):
     run_stages(stages, StageLog(tmp_path / "s.json"), runner, job="t")
     assert ran == [["one"], ["two"], ["three"]]
     assert json.loads((tmp_path / "s.json").read_text())["stages"]["a"]["finished"] is True
+    # a later run with another command line that stops midway: the stage is unfinished again
+    stages[0].steps[2] = ["boom"]
+    with pytest.raises(KeyboardInterrupt):
+        run_stages(stages, StageLog(tmp_path / "s.json"), runner, job="t")
+    assert json.loads((tmp_path / "s.json").read_text())["stages"]["a"]["finished"] is False
 
 
 def test_a_broken_stage_record_is_a_clear_error(tmp_path):
@@ -311,6 +316,15 @@ def test_a_partial_report_says_what_is_missing(tmp_path):
     assert report["complete"] is False and report["seconds_total"] == 15.0
     assert report["held_out"]["straight"]["id"]["success_pct"] == 0.0
     assert report["grpo_steps"] == [] and report["pass_at_k"] == {}
+    # the stage writing the report counts as finished (the ship stage writes the card's table)
+    stages = ["data", "planners and heuristics"]
+    assert build_report(tmp_path, cfg, stages, [], writing=("planners and heuristics",))["complete"] is True
+    from narrowpass.eval.learning import write_report
+
+    write_report(tmp_path, cfg, stages, [])
+    assert (tmp_path / "table.md").read_text().startswith("# Learning recipe (partial: planners and heuristics to go)")
+    write_report(tmp_path, cfg, stages, [], writing=("planners and heuristics",))
+    assert (tmp_path / "table.md").read_text().startswith("# Learning recipe (complete)")
 
 
 def test_a_lever_screen_s_table_says_its_scenes_and_data(tmp_path):
@@ -436,6 +450,7 @@ def test_tiny_recipe_runs_end_to_end_and_a_second_run_does_nothing(tmp_path, mon
     shipped = json.loads((tmp_path / "models" / "np" / "shipped.json").read_text())
     assert shipped["row"] in ("sft", "grpo") and shipped["validation_scenes"] == {"n_val": 1, "seed_val": 4000}
     assert "narrowpass eval policy=llm model.adapter=models/np" in (tmp_path / "models" / "np" / "README.md").read_text()
+    assert "# Learning recipe (complete)" in (tmp_path / "models" / "np" / "README.md").read_text()
     first = len(ran)
     written = (tmp_path / "models" / "np" / "shipped.json").stat().st_mtime_ns
     pipeline_mod.cmd_pipeline(args)
