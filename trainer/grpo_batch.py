@@ -182,6 +182,8 @@ def group_metrics(groups: Sequence[RolloutGroup]) -> dict[str, float]:
     # so the policy's own success is reported apart (success_rate/sampled).
     sampled = [s for s in scores if not s.get("guided")]
     out["success_rate/sampled"] = sum(bool(s.get("feasible")) for s in sampled) / max(1, len(sampled))
-    out["guided/found"] = (float(np.mean([g.timings.get("guided_found", 0.0) for g in groups])) if groups else 0.0)
-    out["time/guided"] = float(sum(g.timings.get("guided_s", 0.0) for g in groups))
+    searched = [g for g in groups if "guided_found" in g.timings]
+    if searched:  # absent (an empty CSV cell) when guided rollouts are off
+        out["guided/found"] = float(np.mean([g.timings["guided_found"] for g in searched]))
+        out["time/guided"] = float(sum(g.timings.get("guided_s", 0.0) for g in searched))
     return out

@@ -50,6 +50,8 @@ def run_summary(history: Sequence[Mapping[str, Any]], gc: GRPOConfig, **extra: A
 
     status = "finished" if extra.get("finished", True) else "stopped"
     return {"status": status, "reward": mean("reward", last), "success_rate": mean("success_rate", last),
+            # without guided rollouts' found answers (the policy's own samples); older logs: None
+            "success_rate_sampled": mean("success_rate/sampled", last),
             "parse_rate": mean("parse_rate", last), "kl": mean("kl", last),
             "reward_first": mean("reward", list(history)[:1]), "steps_logged": len(history),
             "summary_steps": len(last),

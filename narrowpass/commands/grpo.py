@@ -50,7 +50,11 @@ def cmd_grpo(overrides: Sequence[str]) -> None:
     if result.finished:
         print(f"grpo: {result.step} steps (adapter version {result.version}) -> {result.adapter}; "
               f"last {s.get('summary_steps')} steps: reward {_fmt(s.get('reward'))}, success "
-              f"{_fmt(s.get('success_rate'))}, kl {_fmt(s.get('kl'))} "
+              f"{_fmt(s.get('success_rate'))}"
+              + (f" (sampled {_fmt(s.get('success_rate_sampled'))})"
+                 if s.get("success_rate_sampled") is not None and s.get("success_rate_sampled") != s.get("success_rate")
+                 else "")
+              + f", kl {_fmt(s.get('kl'))} "
               f"(narrowpass eval policy=llm model.adapter={result.adapter} ...)")
     else:
         print(f"grpo: stopped after step {result.step}; resume=true continues from "

@@ -487,6 +487,7 @@ def test_guided_rollouts_put_a_found_answer_in_the_last_place(worker, monkeypatc
         np.testing.assert_allclose(g.sampling_logprobs[-1], learner.numpy(), atol=1e-4)
     metrics = group_metrics(groups)
     assert metrics["guided/found"] == 1.0 and metrics["time/guided"] >= 0.0
+    assert "guided/found" not in group_metrics(plain)  # off: an empty cell, not a measured 0
     sampled = [s for g in groups for s in g.scores[:-1]]
     assert metrics["success_rate/sampled"] == sum(s["feasible"] for s in sampled) / len(sampled)
 
