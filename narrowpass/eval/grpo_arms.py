@@ -42,12 +42,16 @@ def arm_summary(run: Path, evaluation: Path | None = None) -> dict:
     if not rows:
         raise UsageError(f"{log}: no steps logged")
     tail = rows[-max(1, len(rows) // 4):]
+    config = json.loads((run / "config.json").read_text()) if (run / "config.json").is_file() else {}
+    guided_on = bool(((config.get("rollout") or {}).get("guided_budget")) or not config)
     sampled = "success_rate/sampled" if rows[0].get("success_rate/sampled") not in (None, "") else "success_rate"
     out = {"run": str(run), "steps": len(rows),
            "reward_first": _mean(rows[:1], "reward"), "reward_mean": _mean(rows, "reward"),
            "reward_last_quarter": _mean(tail, "reward"), "reward_std_mean": _mean(rows, "reward_std"),
            "success_rate_sampled": _mean(rows, sampled), "parse_rate": _mean(rows, "parse_rate"),
-           "guided_found": _mean(rows, "guided/found"), "kl_last_quarter": _mean(tail, "kl"),
+           # a run without guided rollouts has no found share (early logs wrote 0 there)
+           "guided_found": _mean(rows, "guided/found") if guided_on else None,
+           "kl_last_quarter": _mean(tail, "kl"),
            "seconds_per_step": _mean(rows, "time/step"),
            "completion_length": _mean(rows, "completions/mean_length")}
     if evaluation is not None:

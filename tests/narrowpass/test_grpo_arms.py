@@ -33,7 +33,9 @@ def test_arm_means_by_hand_and_the_table(tmp_path):
     assert a["reward_mean"] == pytest.approx(0.275) and a["success_rate_sampled"] == pytest.approx(0.125)
     assert a["guided_found"] == pytest.approx(0.75) and a["seconds_per_step"] == pytest.approx(101.5)
     assert a["val"]["success_pct"] == 5.0
-    _log(tmp_path / "scalar", [{"step": 1, "reward": 0.2, "success_rate": 0.25, "time/step": 40.0}])
+    _log(tmp_path / "scalar", [{"step": 1, "reward": 0.2, "success_rate": 0.25, "time/step": 40.0,
+                                "guided/found": 0.0}])  # guided rollouts off: the 0 is no measurement
+    (tmp_path / "scalar" / "config.json").write_text(json.dumps({"rollout": {"guided_budget": 0}}))
     b = grpo_arms.arm_summary(tmp_path / "scalar")  # an old log: no sampled-success column
     assert b["success_rate_sampled"] == 0.25 and b["guided_found"] is None and "val" not in b
     md = grpo_arms.table({"guided": a, "scalar": b})
