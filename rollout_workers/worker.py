@@ -471,11 +471,10 @@ class RolloutWorker:
         out: dict[int, tuple] = {}
         with eval_mode(self.loaded.model):
             for t in tasks:
-                scene = scenes[t.index]
-                if cfg.budget < len(scene.openings):
-                    raise RolloutConfigError(f"rollout.guided_budget={cfg.budget}: smaller than one block "
-                                             f"per opening (scene {scene.id} has {len(scene.openings)})")
-                result = decoder.solve(scene)
+                try:  # the decoder's own scene check (a budget below one block per opening)
+                    result = decoder.solve(scenes[t.index])
+                except GuidedError as err:
+                    raise RolloutConfigError(f"rollout.guided_*: {err}") from None
                 text = result.text + "\n"
                 if not result.feasible or not text.startswith(prefill):
                     out[t.index] = (text, None, None, result)
