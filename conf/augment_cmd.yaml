@@ -8,5 +8,6 @@ data: ???              # a `narrowpass demos` train.jsonl
 out: ???               # folder: train.jsonl (each demonstration, then its feasible mirrors) and manifest.json
 transforms: [y, x, xy] # y: reflect across the horizontal midline; x: across the vertical one, run backwards; xy: both
 canonical: false       # rewrite every demonstration written into canonical rows where they verify (narrowpass/data/canonical.py; transforms may then be [])
+canonical_x: nearest   # canonical rows' x: nearest (the dense state nearest each anchor) | exact (the path's pose at the anchor x; pair with prompt=compact_rows, which prints them)
 limit: null            # the first N demonstrations only (null: all)
 progress: auto         # tqdm progress bar: true, false, or auto (when stderr is a terminal)

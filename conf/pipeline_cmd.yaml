@@ -24,6 +24,7 @@ base_row: true              # evaluate the untrained base model too
 held_out: true              # false: a lever screen: every row, pass@k and guided row on the validation scenes only, no GRPO curve (the table needs true)
 augment: []                 # mirror the training demonstrations for SFT (narrowpass augment; each mirror re-verified), e.g. [y,x,xy]: about 4x the scenes at no expert cost (GRPO keeps the train set)
 canonical: false            # rewrite the training demonstrations into canonical rows where they verify (narrowpass augment canonical=true: anchored x, the prompt's passage pose; narrowpass/data/canonical.py); pair with llm_prompt=compact_anchor
+canonical_x: nearest        # canonical rows' x: nearest (the dense state nearest each anchor) | exact (the anchors themselves, data/train-canon-exact; pair with llm_prompt=compact_rows, which prints them)
 curriculum_easy: 0          # curriculum: first SFT on this many demonstrations of easy scenes (conf/scene_ranges/easy.yaml, seed seed_train + 1), then SFT on the train set from that adapter (0: no curriculum)
 curriculum_epochs: 2        # epochs of the easy SFT
 sft_preset: cpu             # sft=<preset> of both SFT runs (conf/sft/)

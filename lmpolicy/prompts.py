@@ -110,6 +110,14 @@ def opening_pass(scene: Scene, index: int, num) -> str:
     return f"{num((rect.x[0] + rect.x[1]) / 2)},{num(pose[0])},{num(pose[1])}"
 
 
+def opening_rows(scene: Scene, index: int, num) -> str:
+    """The x of opening ``index``'s K rows as canonical demonstrations anchor them
+    (``augment canonical=true canonical_x=exact``): the entry, the wall's centre, the exit."""
+    from geomjax.baselines.openings import ANCHOR_DISTANCE, anchor_xs
+
+    return ",".join(num(x) for x in anchor_xs(scene, ANCHOR_DISTANCE)[index])
+
+
 def opening_fit(scene: Scene, index: int, num) -> str:
     """What fits through opening ``index``: the heading intervals (radians) at which the object
     passes the wall at a fixed heading, and the best one with the y of its passage at the
@@ -207,7 +215,8 @@ class PromptBuilder:
              "thickness": self.num(o.x[1] - o.x[0]), "centre_y": self.num((o.y[0] + o.y[1]) / 2),
              "centre_x": self.num((o.x[0] + o.x[1]) / 2),
              "fits": _Lazy(lambda i=i: opening_fit(scene, i, self.num)),
-             "passage": _Lazy(lambda i=i: opening_pass(scene, i, self.num))}
+             "passage": _Lazy(lambda i=i: opening_pass(scene, i, self.num)),
+             "rows_x": _Lazy(lambda i=i: opening_rows(scene, i, self.num))}
             for i, o in enumerate(scene.openings)
         ]
         gaps = [

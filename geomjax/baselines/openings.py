@@ -138,3 +138,34 @@ def passage_pose(scene: Scene, index: int) -> tuple[float, float] | None:
     verts = tuple(tuple(float(c) for c in v) for v in scene.object.vertices)
     _, phi, y = passage_fit(verts, (float(rect.x[0]), float(rect.x[1])), (float(rect.y[0]), float(rect.y[1])))
     return None if phi is None or y is None else (float(y), float(phi))
+
+
+ANCHOR_DISTANCE = 0.5
+"""Entry/exit distance from the wall (m) of canonical rows at their first try, and of the
+anchors a ``compact_rows`` prompt prints."""
+
+
+def anchor_xs(scene: Scene, distance: float) -> list[list[float]]:
+    """Per opening, the K x targets, left to right: the entry ``distance`` before the wall, the
+    wall's centre (odd K), the exit ``distance`` after it, the others evenly between them
+    (the x of canonical rows, narrowpass/data/canonical.py, and of a ``compact_rows``
+    prompt's ``rows x``); entry and exit stop short of the middle of a gap."""
+    walls = [(float(o.x[0]), float(o.x[1])) for o in scene.openings]
+    k = scene.waypoints_per_opening
+    out = []
+    for i, (x0, x1) in enumerate(walls):
+        prev_hi = walls[i - 1][1] if i else -np.inf
+        next_lo = walls[i + 1][0] if i + 1 < len(walls) else np.inf
+        entry = max(x0 - distance, (prev_hi + x0) / 2 + 1e-3)
+        exit_ = min(x1 + distance, (x1 + next_lo) / 2 - 1e-3)
+        centre = (x0 + x1) / 2
+        if k == 1:
+            out.append([centre])
+            continue
+        if k % 2 == 1:  # the middle row at the centre, the others evenly on either side of it
+            half = k // 2 + 1
+            xs = [*np.linspace(entry, centre, half), *np.linspace(centre, exit_, half)[1:]]
+        else:
+            xs = list(np.linspace(entry, exit_, k))
+        out.append([float(x) for x in xs])
+    return out

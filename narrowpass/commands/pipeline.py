@@ -50,12 +50,14 @@ def _set_ready(folder: Path, counts: dict[str, int], seeds: dict[str, int]) -> b
             and all(int(have_seeds.get(k, -1)) == v for k, v in seeds.items() if counts.get(k)))
 
 
-def _augmented_ready(folder: Path, transforms: list[str], n: int, canonical: bool = False) -> bool:
+def _augmented_ready(folder: Path, transforms: list[str], n: int, canonical: bool = False,
+                     canonical_x: str = "nearest") -> bool:
     """Whether ``narrowpass augment`` already mirrored (or rewrote) these ``n`` demonstrations
-    this way."""
+    this way (a manifest from before ``canonical_x`` existed wrote ``nearest`` rows)."""
     data = _manifest(folder) or {}
+    same_x = not canonical or data.get("canonical_x", "nearest") == canonical_x
     return data.get("transforms") == transforms and data.get("demonstrations") == n \
-        and bool(data.get("canonical", False)) == canonical and (folder / "train.jsonl").is_file()
+        and bool(data.get("canonical", False)) == canonical and same_x and (folder / "train.jsonl").is_file()
 
 
 def _mix(eval_dir: Path) -> None:
@@ -165,17 +167,21 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
         disjoint["train-easy"] = lay.data / "train-easy" / "train.jsonl"
     augment = [str(t) for t in cfg.augment]
     canonical = bool(cfg.canonical)
+    canonical_x = str(cfg.canonical_x)
     sft_data = [f"data={lay.train}", f"sft.limit={int(cfg.n_train)}"]
     if augment or canonical:  # mirrored / canonical copies of the demonstrations, each verified
         aug_dir = lay.data / ("train-canon" if canonical and not augment else
                               "train-aug-canon" if canonical else "train-aug")
+        if canonical and canonical_x != "nearest":
+            aug_dir = aug_dir.with_name(f"{aug_dir.name}-{canonical_x}")
         sft_data = [f"data={aug_dir / 'train.jsonl'}", "sft.limit=null"]  # every mirror (sft=cpu alone keeps 60)
-        if _augmented_ready(aug_dir, augment, int(cfg.n_train), canonical):
+        if _augmented_ready(aug_dir, augment, int(cfg.n_train), canonical, canonical_x):
             print(f"pipeline: data/{aug_dir.name} is built ({aug_dir / 'manifest.json'} matches); kept",
                   flush=True)
         else:
             data_steps.append(["augment", f"data={lay.train}", f"out={aug_dir}",
-                               f"transforms=[{','.join(augment)}]", *(["canonical=true"] if canonical else []),
+                               f"transforms=[{','.join(augment)}]",
+                               *(["canonical=true", f"canonical_x={canonical_x}"] if canonical else []),
                                f"limit={int(cfg.n_train)}"])
     data_steps += [lambda: _mix(lay.data / "eval"), lambda: _check_disjoint(disjoint)]
     stages = [Stage("data", data_steps)]

@@ -103,7 +103,8 @@ def mirror_scene(scene: Mapping[str, Any], waypoints: Sequence[Sequence[float]],
 class Augmenter:
     """Mirrors demonstrations and keeps those the run's connector and verifier accept."""
 
-    def __init__(self, densify: Mapping | None = None, kernel: Any = None, difficulty: bool = True):
+    def __init__(self, densify: Mapping | None = None, kernel: Any = None, difficulty: bool = True,
+                 canonical_x: str = "nearest"):
         from dataclasses import replace
 
         from geomjax.densify import Densifier, DensifyConfig
@@ -113,6 +114,7 @@ class Augmenter:
         self.kernel = replace(kernel or KernelConfig(), collision="exact")
         self.densifier = Densifier(cfg, self.kernel)
         self.difficulty = difficulty
+        self.canonical_x = canonical_x
         self._canonicaliser = None
 
     def certify(self, scene_dict: dict, plan: list[list[float]], source: Mapping) -> tuple[dict | None, str | None]:
@@ -140,6 +142,16 @@ class Augmenter:
                   "augmented": {"from": source["scene"]["id"], "transform": scene_dict["id"].rsplit("-m", 1)[1]}}
         return record, None
 
+    def verifies(self, scene: Any, rows: Any) -> bool:
+        """Whether ``rows`` (waypoints of a parsed scene) densify and verify, exactly as a
+        canonical candidate is checked."""
+        from narrowpass.data.canonical import Canonicaliser
+
+        try:
+            return Canonicaliser(self.densifier, self.kernel).feasible(scene, np.asarray(rows, dtype=np.float64))
+        finally:
+            self.densifier.clear_cache()
+
     def canonical(self, record: Mapping) -> tuple[dict, Any]:
         """``record`` with canonical rows where they verify (its own rows otherwise), and the
         :class:`~narrowpass.data.canonical.CanonicalResult`."""
@@ -147,12 +159,12 @@ class Augmenter:
         from narrowpass.data.canonical import Canonicaliser
 
         if self._canonicaliser is None:
-            self._canonicaliser = Canonicaliser(self.densifier, self.kernel)
+            self._canonicaliser = Canonicaliser(self.densifier, self.kernel, x=self.canonical_x)
         res = self._canonicaliser.canonical(parse_scene(record["scene"]), record["waypoints"])
         if res.plan is None:
             return dict(record), res
         return {**record, "waypoints": res.plan,
-                "canonical": {"distance": res.distance, "openings": res.forms}}, res
+                "canonical": {"distance": res.distance, "x": res.x, "openings": res.forms}}, res
 
     def mirrored(self, record: Mapping, transforms: Sequence[str]) -> tuple[list[dict], Counter]:
         """The feasible mirrors of one demonstration, and the rejections by transform/reason."""
@@ -171,11 +183,13 @@ class Augmenter:
 
 
 def augment_file(data: Path, out: Path, transforms: Sequence[str], *, densify: Mapping | None = None,
-                 limit: int | None = None, progress: bool = False, canonical: bool = False) -> dict:
+                 limit: int | None = None, progress: bool = False, canonical: bool = False,
+                 canonical_x: str = "nearest") -> dict:
     """``out/train.jsonl``: every demonstration of ``data`` followed by its feasible mirrors;
     ``out/manifest.json``: the counts. ``canonical``: every demonstration written (mirrors
     included) is first rewritten into canonical rows where those verify
-    (:mod:`narrowpass.data.canonical`), and keeps its own rows where not. Written to a
+    (:mod:`narrowpass.data.canonical`; ``canonical_x``: how anchored rows take their x), and
+    keeps its own rows where not. Written to a
     temporary file and renamed at the end, so an interrupted run leaves nothing half-written."""
     from narrowpass.data.jsonl import iter_scene_records
 
@@ -183,6 +197,10 @@ def augment_file(data: Path, out: Path, transforms: Sequence[str], *, densify: M
     if bad or not (transforms or canonical):
         raise UsageError(f"transforms={list(transforms)}: a list of {', '.join(TRANSFORMS)}, "
                          "non-empty unless canonical=true")
+    from narrowpass.data.canonical import X_MODES
+
+    if canonical_x not in X_MODES:
+        raise UsageError(f"canonical_x={canonical_x!r}: one of {', '.join(X_MODES)}")
     if not data.is_file():
         raise UsageError(f"data={data}: no such file (a narrowpass demos train.jsonl)")
     records = []
@@ -193,7 +211,7 @@ def augment_file(data: Path, out: Path, transforms: Sequence[str], *, densify: M
         if limit is not None and len(records) >= limit:
             break
     out.mkdir(parents=True, exist_ok=True)
-    aug = Augmenter(densify)
+    aug = Augmenter(densify, canonical_x=canonical_x)
     rejected: Counter = Counter()
     kept = 0
     tmp = out / "train.jsonl.tmp"
@@ -217,6 +235,7 @@ def augment_file(data: Path, out: Path, transforms: Sequence[str], *, densify: M
     if canonical:
         from narrowpass.data.canonical import count_forms
 
+        manifest["canonical_x"] = canonical_x
         manifest["canonical_openings"] = count_forms(results)
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
     return manifest

@@ -12,7 +12,12 @@ arbitrariness, and this module does that, keeping only what verifies:
 1. **Anchored x.** The expert's plan is densified with the local connector, and its rows
    are re-picked from the dense path at fixed x: the entry ``d`` before the wall, the wall's
    centre, the exit ``d`` after it (``d`` = 0.5 m, then 0.35 and 0.7 if that does not
-   verify; clamped to the middle of a gap so consecutive openings never swap rows).
+   verify; clamped to the middle of a gap so consecutive openings never swap rows). Each row
+   is the dense state nearest its anchor (``x="nearest"``: its x is the path's, up to a
+   lattice step off the anchor), or, with ``x="exact"``, the path's pose *at* the anchor x
+   (y and heading interpolated between the two states around it; tried at ``d`` = 0.5 m
+   first, then as ``nearest``): every anchored row's x is then the anchor itself, a number
+   a prompt can print (``compact_rows``) instead of one the model must guess.
 2. **The passage pose.** Per opening, in order, the rows are replaced by the best-heading
    passage (:func:`geomjax.baselines.openings.passage_fit`: the pose a ``compact_anchor``
    prompt prints for the opening): all K rows at that heading and y if the plan still
@@ -33,42 +38,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from geomjax.baselines.openings import passage_pose
+from geomjax.baselines.openings import ANCHOR_DISTANCE, anchor_xs, passage_pose
+from geomjax.errors import UsageError
 from geomjax.scene import Scene
 
-ANCHOR_DISTANCES = (0.5, 0.35, 0.7)
+ANCHOR_DISTANCES = (ANCHOR_DISTANCE, 0.35, 0.7)
 """Entry/exit distances from the wall (m), tried in turn."""
 
 DECIMALS = 2
 """Rounding of canonical rows: the compact prompts' answer precision (1 cm)."""
 
+X_MODES = ("nearest", "exact")
+"""How anchored rows take their x: the nearest dense state's, or the anchor's exactly."""
+
 OPENING_FORMS = ("passage", "centre", "expert")
 """How each opening's rows came out: all K on the passage, the middle row on it, or the
 expert's (anchored) rows."""
-
-
-def anchor_xs(scene: Scene, distance: float) -> list[list[float]]:
-    """Per opening, the K x targets, left to right: the entry, the wall's centre (odd K), the
-    exit, the others evenly between them."""
-    walls = [(float(o.x[0]), float(o.x[1])) for o in scene.openings]
-    k = scene.waypoints_per_opening
-    out = []
-    for i, (x0, x1) in enumerate(walls):
-        prev_hi = walls[i - 1][1] if i else -np.inf
-        next_lo = walls[i + 1][0] if i + 1 < len(walls) else np.inf
-        entry = max(x0 - distance, (prev_hi + x0) / 2 + 1e-3)
-        exit_ = min(x1 + distance, (x1 + next_lo) / 2 - 1e-3)
-        centre = (x0 + x1) / 2
-        if k == 1:
-            out.append([centre])
-            continue
-        if k % 2 == 1:  # the middle row at the centre, the others evenly on either side of it
-            half = k // 2 + 1
-            xs = [*np.linspace(entry, centre, half), *np.linspace(centre, exit_, half)[1:]]
-        else:
-            xs = list(np.linspace(entry, exit_, k))
-        out.append([float(x) for x in xs])
-    return out
 
 
 def anchored_indices(states: np.ndarray, targets: Sequence[Sequence[float]]) -> list[int] | None:
@@ -87,6 +72,28 @@ def anchored_indices(states: np.ndarray, targets: Sequence[Sequence[float]]) -> 
     return out
 
 
+def poses_at(states: np.ndarray, idx: Sequence[int], targets: Sequence[Sequence[float]]) -> np.ndarray:
+    """The dense path's pose at each target x exactly: y and the heading (the shorter way
+    round) interpolated between the states around it, next to the anchored index; where no
+    neighbouring segment spans the target, the anchored state itself."""
+    states = np.asarray(states, dtype=np.float64)
+    flat = [float(x) for xs in targets for x in xs]
+    out = states[list(idx)].copy()
+    for row, (j, x) in enumerate(zip(idx, flat, strict=True)):
+        for a, b in ((j - 1, j), (j, j + 1)):
+            if a < 0 or b >= len(states):
+                continue
+            xa, xb = states[a, 0], states[b, 0]
+            if xa == xb or not min(xa, xb) <= x <= max(xa, xb):
+                continue
+            f = (x - xa) / (xb - xa)
+            turn = (states[b, 2] - states[a, 2] + np.pi) % (2 * np.pi) - np.pi
+            phi = (states[a, 2] + f * turn + np.pi) % (2 * np.pi) - np.pi
+            out[row] = [x, states[a, 1] + f * (states[b, 1] - states[a, 1]), phi]
+            break
+    return out
+
+
 def rounded(rows, decimals: int = DECIMALS) -> np.ndarray:
     """Rows as the model writes them (and ``+ 0.0``: no "-0.0" in the text)."""
     return np.round(np.asarray(rows, dtype=np.float64), decimals) + 0.0
@@ -100,15 +107,18 @@ class CanonicalResult:
     plan: list[list[float]] | None
     distance: float | None
     forms: list[str]
+    x: str | None = None  # how the anchored rows took their x (one of X_MODES)
 
 
 class Canonicaliser:
     """Rewrites certified plans into canonical rows (module docstring), verifying each."""
 
     def __init__(self, densifier, kernel, distances: Sequence[float] = ANCHOR_DISTANCES,
-                 decimals: int = DECIMALS) -> None:
+                 decimals: int = DECIMALS, x: str = "nearest") -> None:
+        if x not in X_MODES:
+            raise UsageError(f"canonical_x={x!r}: one of {', '.join(X_MODES)}")
         self.densifier, self.kernel = densifier, kernel
-        self.distances, self.decimals = tuple(distances), int(decimals)
+        self.distances, self.decimals, self.x = tuple(distances), int(decimals), x
 
     def feasible(self, scene: Scene, plan: np.ndarray) -> bool:
         from geomjax.densify import verify_dense
@@ -125,15 +135,19 @@ class Canonicaliser:
     def _canonical(self, scene: Scene, plan: np.ndarray) -> CanonicalResult:
         k, n_open = scene.waypoints_per_opening, len(scene.openings)
         states = self.densifier.densify(scene, plan).states
-        base, used, targets = None, None, None
-        for distance in self.distances:
+        base, used, used_x, targets = None, None, None, None
+        tries = [(d, "nearest") for d in self.distances]
+        if self.x == "exact":  # the first distance at the anchors exactly, then as before
+            tries.insert(0, (self.distances[0], "exact"))
+        for distance, mode in tries:
             targets = anchor_xs(scene, distance)
             idx = anchored_indices(states, targets)
             if idx is None:
                 continue
-            cand = rounded(states[idx], self.decimals)
+            rows = poses_at(states, idx, targets) if mode == "exact" else states[idx]
+            cand = rounded(rows, self.decimals)
             if self.feasible(scene, cand):
-                base, used = cand, distance
+                base, used, used_x = cand, distance, mode
                 break
         if base is None:
             return CanonicalResult(None, None, ["expert"] * n_open)
@@ -159,7 +173,7 @@ class Canonicaliser:
                     forms.append("centre")
                     continue
             forms.append("expert")
-        return CanonicalResult(base.tolist(), used, forms)
+        return CanonicalResult(base.tolist(), used, forms, used_x)
 
 
 def count_forms(results: Sequence[CanonicalResult]) -> dict[str, int]:
@@ -171,5 +185,5 @@ def count_forms(results: Sequence[CanonicalResult]) -> dict[str, int]:
     return {key: int(counts.get(key, 0)) for key in (*OPENING_FORMS, "unanchored")}
 
 
-__all__ = ["ANCHOR_DISTANCES", "DECIMALS", "OPENING_FORMS", "CanonicalResult", "Canonicaliser",
-           "anchor_xs", "anchored_indices", "count_forms", "passage_pose", "rounded"]
+__all__ = ["ANCHOR_DISTANCES", "DECIMALS", "OPENING_FORMS", "X_MODES", "CanonicalResult", "Canonicaliser",
+           "anchor_xs", "anchored_indices", "count_forms", "passage_pose", "poses_at", "rounded"]

@@ -120,3 +120,58 @@ def test_canonical_bad_input(tmp_path):
     with pytest.raises(UsageError, match=r"transforms=\[\]: .*non-empty unless canonical=true"):
         augment_file(DEMOS, tmp_path / "a", [])
     assert not (tmp_path / "a").exists()
+
+
+@settings(max_examples=40, deadline=None)
+@given(xs=st.lists(st.floats(0.01, 0.3), min_size=3, max_size=12), ys=st.data(), t=st.floats(0.0, 1.0))
+def test_poses_at_interpolates_the_path_at_the_anchor_x(xs, ys, t):
+    from narrowpass.data.canonical import poses_at
+
+    x = np.cumsum(xs)
+    y = np.array(ys.draw(st.lists(st.floats(-2, 2), min_size=len(x), max_size=len(x))))
+    phi = np.array(ys.draw(st.lists(st.floats(-3.1, 3.1), min_size=len(x), max_size=len(x))))
+    states = np.stack([x, y, phi], axis=1)
+    j = 1 + int(t * (len(x) - 3))  # an inner state
+    target = x[j - 1] + t * (x[j] - x[j - 1])  # between j-1 and j
+    pose = poses_at(states, [j], [[target]])[0]
+    assert pose[0] == pytest.approx(target)
+    f = (target - x[j - 1]) / (x[j] - x[j - 1])
+    assert pose[1] == pytest.approx(y[j - 1] + f * (y[j] - y[j - 1]), abs=1e-9)
+    turn = np.angle(np.exp(1j * (phi[j] - phi[j - 1])))  # the shorter way round
+    assert np.cos(pose[2]) == pytest.approx(np.cos(phi[j - 1] + f * turn), abs=1e-9)
+    assert -np.pi <= pose[2] < np.pi
+    far = poses_at(states, [j], [[x[-1] + 5.0]])[0]  # no segment beside j spans it: the state itself
+    assert far.tolist() == states[j].tolist()
+
+
+def test_exact_x_rows_are_the_prompt_s_rows_x(tmp_path):
+    from omegaconf import OmegaConf
+
+    from geomjax.certify import reverify
+    from geomjax.densify import Densifier, DensifyConfig
+    from lmpolicy.prompts import PromptBuilder
+    from narrowpass.compose import compose
+
+    manifest = augment_file(DEMOS, tmp_path / "exact", [], limit=3, canonical=True, canonical_x="exact")
+    assert manifest["canonical_x"] == "exact"
+    lines = [json.loads(line) for line in (tmp_path / "exact" / "train.jsonl").read_text().splitlines()]
+    prompts = PromptBuilder(OmegaConf.to_container(compose("eval_cmd", ["prompt=compact_rows"]).prompt,
+                                                   resolve=True))
+    densifier = Densifier(DensifyConfig.local())
+    exact = 0
+    for rec in lines:
+        scene = parse_scene(rec["scene"])
+        cert = {**rec["scene"], "certificate": {**rec["scene"]["certificate"], "waypoints": rec["waypoints"]}}
+        assert reverify(parse_scene(cert), densifier)["feasible"]
+        if (rec.get("canonical") or {}).get("x") != "exact":
+            continue
+        exact += 1
+        k = scene.waypoints_per_opening
+        rows_x = re.findall(r"rows x (\S+)", prompts.render(scene))
+        answer = prompts.answer(rec["waypoints"]).splitlines()[1:]
+        for i, text in enumerate(rows_x):  # every row's x is the prompt's text
+            assert [row.split(",")[0] for row in answer[i * k:(i + 1) * k]] == text.split(",")
+    assert exact >= 1
+    with pytest.raises(UsageError, match=r"canonical_x='middle': one of nearest, exact"):
+        augment_file(DEMOS, tmp_path / "bad", [], canonical=True, canonical_x="middle")
+    assert not (tmp_path / "bad").exists()

@@ -173,9 +173,13 @@ def test_stage_options(tmp_path, monkeypatch):
     stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "canonical=true"))  # not the mirrors' folder
     canon = tmp_path / "data" / "train-canon"
     assert ["augment", f"data={tmp_path / 'data' / 'train' / 'train.jsonl'}", f"out={canon}", "transforms=[]",
-            "canonical=true", "limit=4"] in stages[0].commands
+            "canonical=true", "canonical_x=nearest", "limit=4"] in stages[0].commands
     sfts = [c for s in stages for c in s.commands if isinstance(c, list) and c[0] == "sft"]
     assert sfts and all(f"data={canon / 'train.jsonl'}" in c for c in sfts)
+    stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "canonical=true", "canonical_x=exact"))
+    exact = tmp_path / "data" / "train-canon-exact"  # its own folder: the nearest rows stay
+    assert ["augment", f"data={tmp_path / 'data' / 'train' / 'train.jsonl'}", f"out={exact}", "transforms=[]",
+            "canonical=true", "canonical_x=exact", "limit=4"] in stages[0].commands
     canon.mkdir(parents=True)
     (canon / "train.jsonl").write_text("")
     (canon / "manifest.json").write_text(json.dumps({"transforms": [], "demonstrations": 4}))  # not canonical
@@ -184,6 +188,10 @@ def test_stage_options(tmp_path, monkeypatch):
     (canon / "manifest.json").write_text(json.dumps({"transforms": [], "demonstrations": 4, "canonical": True}))
     stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "canonical=true"))
     assert not any(isinstance(c, list) and c[0] == "augment" for c in stages[0].commands)  # built: kept
+    (canon / "manifest.json").write_text(json.dumps({"transforms": [], "demonstrations": 4, "canonical": True,
+                                                     "canonical_x": "exact"}))
+    stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "canonical=true"))  # other rows: rebuilt
+    assert any(isinstance(c, list) and c[0] == "augment" for c in stages[0].commands)
     stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "held_out=false"))
     evals = [c for s in stages for c in s.commands if isinstance(c, list) and c[0] == "eval"]
     assert evals and all(f"scenes={tmp_path / 'data' / 'val' / 'eval_id.jsonl'}" in c for c in evals)
