@@ -10,7 +10,8 @@ part is *enough*: the model's answer with its entry and exit rows replaced by th
 ones (``turns_canonical``), and so on, re-verified in exact mode. If the model's own middle
 rows with canonical turns verify on most scenes, the turns between openings are the gap.
 
-``python bench/row_errors.py --scenes SCENES.jsonl --answers EVAL/LABEL/scenes.jsonl --out FILE.json``
+``python bench/row_errors.py --scenes SCENES.jsonl --answers EVAL/LABEL/scenes.jsonl --out FILE.json
+[--canonical-x exact]`` (the canonical rows the model was trained on)
 """
 
 from __future__ import annotations
@@ -191,14 +192,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--scenes", type=Path, required=True, help="certified scenes (demos' eval_id.jsonl)")
     parser.add_argument("--answers", type=Path, required=True, help="an eval's OUT/LABEL/scenes.jsonl")
     parser.add_argument("--out", type=Path, required=True, help="report JSON (a .md table beside it)")
+    parser.add_argument("--canonical-x", default="nearest", choices=("nearest", "exact"),
+                        help="the canonical rows compared with: as `augment canonical_x=` writes them "
+                             "(the data the model was trained on)")
     args = parser.parse_args(argv)
     try:
+        from narrowpass.data.augment import Augmenter
+
         scenes, answers = load_inputs(args.scenes, args.answers)
-        report = RowErrors().analyse(scenes, answers)
+        report = RowErrors(Augmenter(difficulty=False, canonical_x=args.canonical_x)).analyse(scenes, answers)
     except UsageError as err:
         print(f"row_errors: {err}", file=sys.stderr)
         return 2
-    report = {"scenes_file": str(args.scenes), "answers_file": str(args.answers), **report}
+    report = {"scenes_file": str(args.scenes), "answers_file": str(args.answers),
+              "canonical_x": args.canonical_x, **report}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1) + "\n")
     args.out.with_suffix(".md").write_text(table(report) + "\n")

@@ -73,8 +73,10 @@ def _data_note(config: Mapping) -> str:
     if config.get("augment"):
         notes.append(f"with their verified mirrors ({', '.join(config['augment'])})")
     if config.get("canonical"):
-        notes.append("rewritten into canonical rows where those verify (`canonical=true`: "
-                     "narrowpass/data/canonical.py)")
+        exact = config.get("canonical_x") == "exact"
+        notes.append("rewritten into canonical rows where those verify (`canonical=true`"
+                     + (", `canonical_x=exact`: every anchored row at its anchor x" if exact else "")
+                     + ": narrowpass/data/canonical.py)")
     return ", " + " and ".join(notes) if notes else ""
 
 

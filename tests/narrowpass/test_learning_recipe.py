@@ -401,7 +401,12 @@ def test_a_shipped_adapter_is_replaced_only_by_a_better_one(tmp_path):
     assert ship(canon, adapters, dest, "table", "cmd") == dest
     card = (dest / "README.md").read_text()
     assert "rewritten into canonical rows" in card and "(budget 64 sampled blocks a scene):\n  41.0% [31.9, 50.8]" in card
+    assert "canonical_x=exact" not in card
     assert json.loads((dest / "shipped.json").read_text())["guided"]["id"]["success_pct"] == 41.0
+    exact = report(60.0, 0.0)
+    exact["config"].update(canonical=True, canonical_x="exact")
+    assert ship(exact, adapters, dest, "table", "cmd") == dest
+    assert "`canonical_x=exact`: every anchored row at its anchor x" in (dest / "README.md").read_text()
 
 
 # ---- the certificate row ---------------------------------------------------------------------
