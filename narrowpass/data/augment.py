@@ -142,13 +142,19 @@ class Augmenter:
                   "augmented": {"from": source["scene"]["id"], "transform": scene_dict["id"].rsplit("-m", 1)[1]}}
         return record, None
 
+    def _rewriter(self):
+        """The canonical-rows rewriter on this augmenter's connector and verifier (built once)."""
+        from narrowpass.data.canonical import Canonicaliser
+
+        if self._canonicaliser is None:
+            self._canonicaliser = Canonicaliser(self.densifier, self.kernel, x=self.canonical_x)
+        return self._canonicaliser
+
     def verifies(self, scene: Any, rows: Any) -> bool:
         """Whether ``rows`` (waypoints of a parsed scene) densify and verify, exactly as a
         canonical candidate is checked."""
-        from narrowpass.data.canonical import Canonicaliser
-
         try:
-            return Canonicaliser(self.densifier, self.kernel).feasible(scene, np.asarray(rows, dtype=np.float64))
+            return self._rewriter().feasible(scene, np.asarray(rows, dtype=np.float64))
         finally:
             self.densifier.clear_cache()
 
@@ -156,11 +162,8 @@ class Augmenter:
         """``record`` with canonical rows where they verify (its own rows otherwise), and the
         :class:`~narrowpass.data.canonical.CanonicalResult`."""
         from geomjax.scene import parse_scene
-        from narrowpass.data.canonical import Canonicaliser
 
-        if self._canonicaliser is None:
-            self._canonicaliser = Canonicaliser(self.densifier, self.kernel, x=self.canonical_x)
-        res = self._canonicaliser.canonical(parse_scene(record["scene"]), record["waypoints"])
+        res = self._rewriter().canonical(parse_scene(record["scene"]), record["waypoints"])
         if res.plan is None:
             return dict(record), res
         return {**record, "waypoints": res.plan,

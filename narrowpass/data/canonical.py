@@ -41,6 +41,7 @@ import numpy as np
 from geomjax.baselines.openings import ANCHOR_DISTANCE, anchor_xs, passage_pose
 from geomjax.errors import UsageError
 from geomjax.scene import Scene
+from geomjax.se2 import wrap
 
 ANCHOR_DISTANCES = (ANCHOR_DISTANCE, 0.35, 0.7)
 """Entry/exit distances from the wall (m), tried in turn."""
@@ -87,8 +88,7 @@ def poses_at(states: np.ndarray, idx: Sequence[int], targets: Sequence[Sequence[
             if xa == xb or not min(xa, xb) <= x <= max(xa, xb):
                 continue
             f = (x - xa) / (xb - xa)
-            turn = (states[b, 2] - states[a, 2] + np.pi) % (2 * np.pi) - np.pi
-            phi = (states[a, 2] + f * turn + np.pi) % (2 * np.pi) - np.pi
+            phi = wrap(states[a, 2] + f * wrap(states[b, 2] - states[a, 2]))
             out[row] = [x, states[a, 1] + f * (states[b, 1] - states[a, 1]), phi]
             break
     return out

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from geomjax.errors import UsageError
+from geomjax.se2 import wrap as wrapped  # heading differences in [-pi, pi)
 
 ROLES = ("entry", "middle", "exit")
 """A row's role in its opening's block of K rows: the first, the inner ones, the last."""
@@ -51,11 +52,6 @@ def row_roles(k: int, n_openings: int) -> np.ndarray:
         raise UsageError(f"waypoints_per_opening={k}, openings={n_openings}: both must be at least 1")
     block = ["middle"] if k == 1 else ["entry", *["middle"] * (k - 2), "exit"]
     return np.array(block * n_openings)
-
-
-def wrapped(delta: np.ndarray) -> np.ndarray:
-    """Heading differences in [-pi, pi)."""
-    return (np.asarray(delta, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
 
 
 def row_differences(model: np.ndarray, canonical: np.ndarray) -> np.ndarray:
