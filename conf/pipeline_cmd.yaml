@@ -25,6 +25,7 @@ held_out: true              # false: a lever screen: every row, pass@k and guide
 augment: []                 # mirror the training demonstrations for SFT (narrowpass augment; each mirror re-verified), e.g. [y,x,xy]: about 4x the scenes at no expert cost (GRPO keeps the train set)
 canonical: false            # rewrite the training demonstrations into canonical rows where they verify (narrowpass augment canonical=true: anchored x, the prompt's passage pose; narrowpass/data/canonical.py); pair with llm_prompt=compact_anchor
 canonical_x: nearest        # canonical rows' x: nearest (the dense state nearest each anchor) | exact (the anchors themselves, data/train-canon-exact; pair with llm_prompt=compact_rows, which prints them)
+canonical_turns: joint      # turn rows on the passage: joint (all K or the middle row alone) | split (also each turn half alone; folder data/train-canon-exact-split)
 curriculum_easy: 0          # curriculum: first SFT on this many demonstrations of easy scenes (conf/scene_ranges/easy.yaml, seed seed_train + 1), then SFT on the train set from that adapter (0: no curriculum)
 curriculum_epochs: 2        # epochs of the easy SFT
 sft_preset: cpu             # sft=<preset> of both SFT runs (conf/sft/)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 
 def cmd_augment(overrides: Sequence[str]) -> dict:
-    """Mirror demonstrations: data=train.jsonl out=DIR [transforms=[y,x,xy]] [canonical=true [canonical_x=exact]] [limit=N]."""
+    """Mirror demonstrations: data=train.jsonl out=DIR [transforms=[y,x,xy]] [canonical=true [canonical_x=exact] [canonical_turns=split]] [limit=N]."""
     from omegaconf import OmegaConf
 
     from narrowpass.compose import compose_command
@@ -21,7 +21,8 @@ def cmd_augment(overrides: Sequence[str]) -> dict:
     manifest = augment_file(Path(str(cfg.data)), Path(str(cfg.out)), transforms,
                             densify=OmegaConf.to_container(cfg.densify, resolve=True),
                             limit=None if cfg.limit is None else int(cfg.limit), progress=progress,
-                            canonical=bool(cfg.canonical), canonical_x=str(cfg.canonical_x))
+                            canonical=bool(cfg.canonical), canonical_x=str(cfg.canonical_x),
+                            canonical_turns=str(cfg.canonical_turns))
     print(f"augment: {manifest['demonstrations']} demonstrations + {manifest['mirrors_kept']} mirrors "
           f"({', '.join(transforms)}) -> {Path(str(cfg.out)) / 'train.jsonl'}; rejected "
           f"{manifest['mirrors_rejected'] or 'none'}"

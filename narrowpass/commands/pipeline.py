@@ -51,11 +51,13 @@ def _set_ready(folder: Path, counts: dict[str, int], seeds: dict[str, int]) -> b
 
 
 def _augmented_ready(folder: Path, transforms: list[str], n: int, canonical: bool = False,
-                     canonical_x: str = "nearest") -> bool:
+                     canonical_x: str = "nearest", canonical_turns: str = "joint") -> bool:
     """Whether ``narrowpass augment`` already mirrored (or rewrote) these ``n`` demonstrations
-    this way (a manifest from before ``canonical_x`` existed wrote ``nearest`` rows)."""
+    this way (a manifest from before ``canonical_x`` / ``canonical_turns`` existed wrote
+    ``nearest`` / ``joint`` rows)."""
     data = _manifest(folder) or {}
-    same_x = not canonical or data.get("canonical_x", "nearest") == canonical_x
+    same_x = not canonical or (data.get("canonical_x", "nearest") == canonical_x
+                               and data.get("canonical_turns", "joint") == canonical_turns)
     return data.get("transforms") == transforms and data.get("demonstrations") == n \
         and bool(data.get("canonical", False)) == canonical and same_x and (folder / "train.jsonl").is_file()
 
@@ -167,21 +169,24 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
         disjoint["train-easy"] = lay.data / "train-easy" / "train.jsonl"
     augment = [str(t) for t in cfg.augment]
     canonical = bool(cfg.canonical)
-    canonical_x = str(cfg.canonical_x)
+    canonical_x, canonical_turns = str(cfg.canonical_x), str(cfg.canonical_turns)
     sft_data = [f"data={lay.train}", f"sft.limit={int(cfg.n_train)}"]
     if augment or canonical:  # mirrored / canonical copies of the demonstrations, each verified
         aug_dir = lay.data / ("train-canon" if canonical and not augment else
                               "train-aug-canon" if canonical else "train-aug")
         if canonical and canonical_x != "nearest":
             aug_dir = aug_dir.with_name(f"{aug_dir.name}-{canonical_x}")
+        if canonical and canonical_turns != "joint":
+            aug_dir = aug_dir.with_name(f"{aug_dir.name}-{canonical_turns}")
         sft_data = [f"data={aug_dir / 'train.jsonl'}", "sft.limit=null"]  # every mirror (sft=cpu alone keeps 60)
-        if _augmented_ready(aug_dir, augment, int(cfg.n_train), canonical, canonical_x):
+        if _augmented_ready(aug_dir, augment, int(cfg.n_train), canonical, canonical_x, canonical_turns):
             print(f"pipeline: data/{aug_dir.name} is built ({aug_dir / 'manifest.json'} matches); kept",
                   flush=True)
         else:
             data_steps.append(["augment", f"data={lay.train}", f"out={aug_dir}",
                                f"transforms=[{','.join(augment)}]",
-                               *(["canonical=true", f"canonical_x={canonical_x}"] if canonical else []),
+                               *(["canonical=true", f"canonical_x={canonical_x}",
+                                  f"canonical_turns={canonical_turns}"] if canonical else []),
                                f"limit={int(cfg.n_train)}"])
     data_steps += [lambda: _mix(lay.data / "eval"), lambda: _check_disjoint(disjoint)]
     stages = [Stage("data", data_steps)]

@@ -104,7 +104,7 @@ class Augmenter:
     """Mirrors demonstrations and keeps those the run's connector and verifier accept."""
 
     def __init__(self, densify: Mapping | None = None, kernel: Any = None, difficulty: bool = True,
-                 canonical_x: str = "nearest"):
+                 canonical_x: str = "nearest", canonical_turns: str = "joint"):
         from dataclasses import replace
 
         from geomjax.densify import Densifier, DensifyConfig
@@ -114,7 +114,7 @@ class Augmenter:
         self.kernel = replace(kernel or KernelConfig(), collision="exact")
         self.densifier = Densifier(cfg, self.kernel)
         self.difficulty = difficulty
-        self.canonical_x = canonical_x
+        self.canonical_x, self.canonical_turns = canonical_x, canonical_turns
         self._canonicaliser = None
 
     def certify(self, scene_dict: dict, plan: list[list[float]], source: Mapping) -> tuple[dict | None, str | None]:
@@ -147,7 +147,8 @@ class Augmenter:
         from narrowpass.data.canonical import Canonicaliser
 
         if self._canonicaliser is None:
-            self._canonicaliser = Canonicaliser(self.densifier, self.kernel, x=self.canonical_x)
+            self._canonicaliser = Canonicaliser(self.densifier, self.kernel, x=self.canonical_x,
+                                                turns=self.canonical_turns)
         return self._canonicaliser
 
     def verifies(self, scene: Any, rows: Any) -> bool:
@@ -167,7 +168,8 @@ class Augmenter:
         if res.plan is None:
             return dict(record), res
         return {**record, "waypoints": res.plan,
-                "canonical": {"distance": res.distance, "x": res.x, "openings": res.forms}}, res
+                "canonical": {"distance": res.distance, "x": res.x, "turns": self.canonical_turns,
+                              "openings": res.forms}}, res
 
     def mirrored(self, record: Mapping, transforms: Sequence[str]) -> tuple[list[dict], Counter]:
         """The feasible mirrors of one demonstration, and the rejections by transform/reason."""
@@ -187,11 +189,12 @@ class Augmenter:
 
 def augment_file(data: Path, out: Path, transforms: Sequence[str], *, densify: Mapping | None = None,
                  limit: int | None = None, progress: bool = False, canonical: bool = False,
-                 canonical_x: str = "nearest") -> dict:
+                 canonical_x: str = "nearest", canonical_turns: str = "joint") -> dict:
     """``out/train.jsonl``: every demonstration of ``data`` followed by its feasible mirrors;
     ``out/manifest.json``: the counts. ``canonical``: every demonstration written (mirrors
     included) is first rewritten into canonical rows where those verify
-    (:mod:`narrowpass.data.canonical`; ``canonical_x``: how anchored rows take their x), and
+    (:mod:`narrowpass.data.canonical`; ``canonical_x``: how anchored rows take their x;
+    ``canonical_turns``: whether each turn half may go on the passage alone), and
     keeps its own rows where not. Written to a
     temporary file and renamed at the end, so an interrupted run leaves nothing half-written."""
     from narrowpass.data.jsonl import iter_scene_records
@@ -200,10 +203,12 @@ def augment_file(data: Path, out: Path, transforms: Sequence[str], *, densify: M
     if bad or not (transforms or canonical):
         raise UsageError(f"transforms={list(transforms)}: a list of {', '.join(TRANSFORMS)}, "
                          "non-empty unless canonical=true")
-    from narrowpass.data.canonical import X_MODES
+    from narrowpass.data.canonical import TURN_MODES, X_MODES
 
     if canonical_x not in X_MODES:
         raise UsageError(f"canonical_x={canonical_x!r}: one of {', '.join(X_MODES)}")
+    if canonical_turns not in TURN_MODES:
+        raise UsageError(f"canonical_turns={canonical_turns!r}: one of {', '.join(TURN_MODES)}")
     if not data.is_file():
         raise UsageError(f"data={data}: no such file (a narrowpass demos train.jsonl)")
     records = []
@@ -214,7 +219,7 @@ def augment_file(data: Path, out: Path, transforms: Sequence[str], *, densify: M
         if limit is not None and len(records) >= limit:
             break
     out.mkdir(parents=True, exist_ok=True)
-    aug = Augmenter(densify, canonical_x=canonical_x)
+    aug = Augmenter(densify, canonical_x=canonical_x, canonical_turns=canonical_turns)
     rejected: Counter = Counter()
     kept = 0
     tmp = out / "train.jsonl.tmp"
@@ -239,6 +244,7 @@ def augment_file(data: Path, out: Path, transforms: Sequence[str], *, densify: M
         from narrowpass.data.canonical import count_forms
 
         manifest["canonical_x"] = canonical_x
+        manifest["canonical_turns"] = canonical_turns
         manifest["canonical_openings"] = count_forms(results)
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
     return manifest

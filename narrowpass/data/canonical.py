@@ -22,7 +22,13 @@ arbitrariness, and this module does that, keeping only what verifies:
    passage (:func:`geomjax.baselines.openings.passage_fit`: the pose a ``compact_anchor``
    prompt prints for the opening): all K rows at that heading and y if the plan still
    verifies, else the middle row alone, else the expert's rows stay (the turns between
-   openings are the expert's knowledge, and rows that carry them are kept).
+   openings are the expert's knowledge, and rows that carry them are kept). With
+   ``turns="split"``, two more forms are tried between "all K" and "the middle row alone":
+   the entry half with the middle row (``entry``), then the middle row with the exit half
+   (``exit``). Why: a model trained on ``x="exact"`` rows gets the passage rows right and the
+   expert's turn rows wrong (``bench/results/row_errors_rows_x.json``: entry y exact in 21%
+   of rows, the share of openings written all on the passage), so every turn row that can be
+   the passage pose is one fewer number the model must guess.
 
 Every candidate is rounded as the model writes it (``decimals``), densified and verified
 in exact mode (DESIGN.md: only demonstrations whose densified trajectory verifies enter a
@@ -52,9 +58,13 @@ DECIMALS = 2
 X_MODES = ("nearest", "exact")
 """How anchored rows take their x: the nearest dense state's, or the anchor's exactly."""
 
-OPENING_FORMS = ("passage", "centre", "expert")
-"""How each opening's rows came out: all K on the passage, the middle row on it, or the
-expert's (anchored) rows."""
+OPENING_FORMS = ("passage", "entry", "exit", "centre", "expert")
+"""How each opening's rows came out: all K on the passage, the entry half and the middle row
+on it, the middle row and the exit half on it (those two with ``turns="split"`` only), the
+middle row on it, or the expert's (anchored) rows."""
+
+TURN_MODES = ("joint", "split")
+"""Which passage forms are tried: all K or the middle row (joint), or also each half (split)."""
 
 
 def anchored_indices(states: np.ndarray, targets: Sequence[Sequence[float]]) -> list[int] | None:
@@ -114,11 +124,13 @@ class Canonicaliser:
     """Rewrites certified plans into canonical rows (module docstring), verifying each."""
 
     def __init__(self, densifier, kernel, distances: Sequence[float] = ANCHOR_DISTANCES,
-                 decimals: int = DECIMALS, x: str = "nearest") -> None:
+                 decimals: int = DECIMALS, x: str = "nearest", turns: str = "joint") -> None:
         if x not in X_MODES:
             raise UsageError(f"canonical_x={x!r}: one of {', '.join(X_MODES)}")
+        if turns not in TURN_MODES:
+            raise UsageError(f"canonical_turns={turns!r}: one of {', '.join(TURN_MODES)}")
         self.densifier, self.kernel = densifier, kernel
-        self.distances, self.decimals, self.x = tuple(distances), int(decimals), x
+        self.distances, self.decimals, self.x, self.turns = tuple(distances), int(decimals), x, turns
 
     def feasible(self, scene: Scene, plan: np.ndarray) -> bool:
         from geomjax.densify import verify_dense
@@ -133,7 +145,7 @@ class Canonicaliser:
             self.densifier.clear_cache()
 
     def _canonical(self, scene: Scene, plan: np.ndarray) -> CanonicalResult:
-        k, n_open = scene.waypoints_per_opening, len(scene.openings)
+        n_open = len(scene.openings)
         states = self.densifier.densify(scene, plan).states
         base, used, used_x, targets = None, None, None, None
         tries = [(d, "nearest") for d in self.distances]
@@ -157,23 +169,27 @@ class Canonicaliser:
             if pose is None:
                 forms.append("expert")
                 continue
-            y, phi = pose
-            rows = slice(i * k, (i + 1) * k)
-            full = base.copy()
-            full[rows] = rounded([[x, y, phi] for x in targets[i]], self.decimals)
-            if self.feasible(scene, full):
-                base = full
-                forms.append("passage")
-                continue
-            if k % 2 == 1:
-                mid = base.copy()
-                mid[i * k + k // 2] = rounded([targets[i][k // 2], y, phi], self.decimals)
-                if self.feasible(scene, mid):
-                    base = mid
-                    forms.append("centre")
-                    continue
-            forms.append("expert")
+            base, form = self._on_passage(scene, base, i, targets[i], pose)
+            forms.append(form)
         return CanonicalResult(base.tolist(), used, forms, used_x)
+
+    def _on_passage(self, scene: Scene, base: np.ndarray, i: int, xs: Sequence[float],
+                    pose: tuple[float, float]) -> tuple[np.ndarray, str]:
+        """Opening ``i``'s rows put on the passage pose, the most rows that still verify first."""
+        k = scene.waypoints_per_opening
+        y, phi = pose
+        tries = [("passage", range(k))]
+        if k % 2 == 1:
+            if self.turns == "split" and k > 1:
+                tries += [("entry", range(k // 2 + 1)), ("exit", range(k // 2, k))]
+            tries.append(("centre", [k // 2]))
+        for form, rows in tries:
+            cand = base.copy()
+            for r in rows:
+                cand[i * k + r] = rounded([xs[r], y, phi], self.decimals)
+            if self.feasible(scene, cand):
+                return cand, form
+        return base, "expert"
 
 
 def count_forms(results: Sequence[CanonicalResult]) -> dict[str, int]:
@@ -185,5 +201,5 @@ def count_forms(results: Sequence[CanonicalResult]) -> dict[str, int]:
     return {key: int(counts.get(key, 0)) for key in (*OPENING_FORMS, "unanchored")}
 
 
-__all__ = ["ANCHOR_DISTANCES", "DECIMALS", "OPENING_FORMS", "X_MODES", "CanonicalResult", "Canonicaliser",
+__all__ = ["ANCHOR_DISTANCES", "DECIMALS", "OPENING_FORMS", "TURN_MODES", "X_MODES", "CanonicalResult", "Canonicaliser",
            "anchor_xs", "anchored_indices", "count_forms", "passage_pose", "poses_at", "rounded"]

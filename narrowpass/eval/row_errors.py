@@ -11,7 +11,7 @@ ones (``turns_canonical``), and so on, re-verified in exact mode. If the model's
 rows with canonical turns verify on most scenes, the turns between openings are the gap.
 
 ``python bench/row_errors.py --scenes SCENES.jsonl --answers EVAL/LABEL/scenes.jsonl --out FILE.json
-[--canonical-x exact]`` (the canonical rows the model was trained on)
+[--canonical-x exact] [--canonical-turns split]`` (the canonical rows the model was trained on)
 """
 
 from __future__ import annotations
@@ -191,17 +191,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--canonical-x", default="nearest", choices=("nearest", "exact"),
                         help="the canonical rows compared with: as `augment canonical_x=` writes them "
                              "(the data the model was trained on)")
+    parser.add_argument("--canonical-turns", default="joint", choices=("joint", "split"),
+                        help="the canonical rows' turn forms: as `augment canonical_turns=` writes them")
     args = parser.parse_args(argv)
     try:
         from narrowpass.data.augment import Augmenter
 
         scenes, answers = load_inputs(args.scenes, args.answers)
-        report = RowErrors(Augmenter(difficulty=False, canonical_x=args.canonical_x)).analyse(scenes, answers)
+        report = RowErrors(Augmenter(difficulty=False, canonical_x=args.canonical_x,
+                                     canonical_turns=args.canonical_turns)).analyse(scenes, answers)
     except UsageError as err:
         print(f"row_errors: {err}", file=sys.stderr)
         return 2
     report = {"scenes_file": str(args.scenes), "answers_file": str(args.answers),
-              "canonical_x": args.canonical_x, **report}
+              "canonical_x": args.canonical_x, "canonical_turns": args.canonical_turns, **report}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1) + "\n")
     args.out.with_suffix(".md").write_text(table(report) + "\n")

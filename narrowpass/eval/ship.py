@@ -74,8 +74,11 @@ def _data_note(config: Mapping) -> str:
         notes.append(f"with their verified mirrors ({', '.join(config['augment'])})")
     if config.get("canonical"):
         exact = config.get("canonical_x") == "exact"
+        split = config.get("canonical_turns") == "split"
         notes.append("rewritten into canonical rows where those verify (`canonical=true`"
                      + (", `canonical_x=exact`: every anchored row at its anchor x" if exact else "")
+                     + (", `canonical_turns=split`: each turn half on the passage where it verifies alone"
+                        if split else "")
                      + ": narrowpass/data/canonical.py)")
     return ", " + " and ".join(notes) if notes else ""
 

@@ -73,7 +73,13 @@ def canonical_lines(tmp_path_factory):
     return manifest, [json.loads(line) for line in (out / "train.jsonl").read_text().splitlines()]
 
 
-def test_canonical_plans_verify_and_copy_the_prompt_s_passage(canonical_lines):
+PASSAGE_ROWS = {"passage": lambda k: range(k), "entry": lambda k: range(k // 2 + 1),
+                "exit": lambda k: range(k // 2, k), "centre": lambda k: [k // 2], "expert": lambda k: []}
+"""The rows of an opening each form puts on the passage pose."""
+
+
+def check_canonical_lines(manifest, lines, originals, prompt="compact_anchor"):
+    """Every plan verifies, the counts add up, and each form's rows copy the prompt's passage."""
     from omegaconf import OmegaConf
 
     from geomjax.certify import reverify
@@ -81,17 +87,14 @@ def test_canonical_plans_verify_and_copy_the_prompt_s_passage(canonical_lines):
     from lmpolicy.prompts import PromptBuilder
     from narrowpass.compose import compose
 
-    manifest, lines = canonical_lines
-    originals = _records(3)
-    assert manifest["canonical"] and manifest["train"] == len(lines) == 3
+    assert manifest["canonical"] and manifest["train"] == len(lines) == len(originals)
     counts = manifest["canonical_openings"]
-    assert set(counts) == {*OPENING_FORMS, "unanchored"}
+    assert set(counts) == {*OPENING_FORMS, "unanchored"} == {*PASSAGE_ROWS, "unanchored"}
     n_open = sum(len(r["scene"]["openings"]) for r in originals)
     assert sum(counts[f] for f in OPENING_FORMS) + sum(
         len(r["scene"]["openings"]) for r, line in zip(originals, lines, strict=True) if "canonical" not in line
     ) == n_open
-    assert counts["passage"] + counts["centre"] >= 1  # something was rewritten
-    prompts = PromptBuilder(OmegaConf.to_container(compose("eval_cmd", ["prompt=compact_anchor"]).prompt,
+    prompts = PromptBuilder(OmegaConf.to_container(compose("eval_cmd", [f"prompt={prompt}"]).prompt,
                                                    resolve=True))
     densifier = Densifier(DensifyConfig.local())
     for rec, orig in zip(lines, originals, strict=True):
@@ -104,16 +107,61 @@ def test_canonical_plans_verify_and_copy_the_prompt_s_passage(canonical_lines):
         if "canonical" not in rec:
             assert rec["waypoints"] == orig["waypoints"]
             continue
+        assert rec["canonical"]["turns"] == manifest["canonical_turns"]
         text = prompts.render(scene)
-        passes = re.findall(r"pass (\S+)", text)
+        passes = re.findall(r"pass ([^\s;]+)", text)
         assert len(passes) == len(scene.openings)
         answer = prompts.answer(rec["waypoints"]).splitlines()[1:]
         for i, form in enumerate(rec["canonical"]["openings"]):
-            middle = answer[i * k + k // 2]
-            if form in ("passage", "centre"):
-                assert middle == passes[i]  # the row is the prompt's text, digit for digit
-            if form == "passage":
-                assert all(row.split(",")[1:] == passes[i].split(",")[1:] for row in answer[i * k:(i + 1) * k])
+            if form != "expert":
+                assert answer[i * k + k // 2] == passes[i]  # the row is the prompt's text, digit for digit
+            for r in PASSAGE_ROWS[form](k):
+                assert answer[i * k + r].split(",")[1:] == passes[i].split(",")[1:]
+    return counts
+
+
+def test_canonical_plans_verify_and_copy_the_prompt_s_passage(canonical_lines):
+    manifest, lines = canonical_lines
+    counts = check_canonical_lines(manifest, lines, _records(3))
+    assert manifest["canonical_turns"] == "joint" and counts["entry"] == counts["exit"] == 0
+    assert counts["passage"] + counts["centre"] >= 1  # something was rewritten
+
+
+def test_split_turns_put_each_half_on_the_passage_where_it_verifies(tmp_path):
+    manifest = augment_file(DEMOS, tmp_path / "split", [], limit=3, canonical=True, canonical_x="exact",
+                            canonical_turns="split")
+    lines = [json.loads(line) for line in (tmp_path / "split" / "train.jsonl").read_text().splitlines()]
+    counts = check_canonical_lines(manifest, lines, _records(3), prompt="compact_rows")
+    assert manifest["canonical_turns"] == "split" and counts["entry"] + counts["exit"] >= 1
+    with pytest.raises(UsageError, match=r"canonical_turns='both': one of joint, split"):
+        augment_file(DEMOS, tmp_path / "bad", [], canonical=True, canonical_turns="both")
+    assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.parametrize("turns, k, fits, form", [
+    ("split", 3, {0, 1, 2}, "passage"), ("split", 3, {0, 1}, "entry"), ("split", 3, {1, 2}, "exit"),
+    ("split", 3, {1}, "centre"), ("split", 3, set(), "expert"), ("joint", 3, {0, 1}, "centre"),
+    ("joint", 3, {1, 2}, "centre"), ("split", 5, {0, 1, 2}, "entry"), ("split", 5, {0, 1, 2, 3}, "entry"),
+    ("split", 2, {0}, "expert"), ("split", 1, {0}, "passage"),
+])
+def test_the_most_rows_that_verify_go_on_the_passage(turns, k, fits, form):
+    """Forms in order (all K, entry half, exit half, the middle row): the first that verifies,
+    here under a stand-in verifier that accepts rows on the passage only at the ``fits`` rows."""
+    from narrowpass.data.canonical import Canonicaliser
+
+    y, phi = 9.0, 0.5
+    can = Canonicaliser(None, None, x="exact", turns=turns)
+    can.feasible = lambda scene, plan: all(  # every row on the passage is one that fits
+        r in fits for r in range(k) if (plan[k + r, 1], plan[k + r, 2]) == (y, phi))
+    scene = SimpleNamespace(waypoints_per_opening=k)
+    base = np.zeros((2 * k, 3))
+    xs = [float(r) for r in range(k)]
+    plan, got = can._on_passage(scene, base, 1, xs, (y, phi))
+    assert got == form
+    on = {r for r in range(k) if (plan[k + r, 1], plan[k + r, 2]) == (y, phi)}
+    assert on == set(PASSAGE_ROWS[form](k))
+    assert (plan[:k] == 0).all()  # the other opening's rows untouched
+    assert all(plan[k + r, 0] == xs[r] for r in on)
 
 
 def test_canonical_bad_input(tmp_path):

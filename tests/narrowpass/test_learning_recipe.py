@@ -173,13 +173,18 @@ def test_stage_options(tmp_path, monkeypatch):
     stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "canonical=true"))  # not the mirrors' folder
     canon = tmp_path / "data" / "train-canon"
     assert ["augment", f"data={tmp_path / 'data' / 'train' / 'train.jsonl'}", f"out={canon}", "transforms=[]",
-            "canonical=true", "canonical_x=nearest", "limit=4"] in stages[0].commands
+            "canonical=true", "canonical_x=nearest", "canonical_turns=joint", "limit=4"] in stages[0].commands
     sfts = [c for s in stages for c in s.commands if isinstance(c, list) and c[0] == "sft"]
     assert sfts and all(f"data={canon / 'train.jsonl'}" in c for c in sfts)
     stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "canonical=true", "canonical_x=exact"))
     exact = tmp_path / "data" / "train-canon-exact"  # its own folder: the nearest rows stay
     assert ["augment", f"data={tmp_path / 'data' / 'train' / 'train.jsonl'}", f"out={exact}", "transforms=[]",
-            "canonical=true", "canonical_x=exact", "limit=4"] in stages[0].commands
+            "canonical=true", "canonical_x=exact", "canonical_turns=joint", "limit=4"] in stages[0].commands
+    stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "canonical=true", "canonical_x=exact",
+                                                   "canonical_turns=split"))
+    split = tmp_path / "data" / "train-canon-exact-split"  # its own folder again
+    assert ["augment", f"data={tmp_path / 'data' / 'train' / 'train.jsonl'}", f"out={split}", "transforms=[]",
+            "canonical=true", "canonical_x=exact", "canonical_turns=split", "limit=4"] in stages[0].commands
     canon.mkdir(parents=True)
     (canon / "train.jsonl").write_text("")
     (canon / "manifest.json").write_text(json.dumps({"transforms": [], "demonstrations": 4}))  # not canonical
@@ -191,6 +196,10 @@ def test_stage_options(tmp_path, monkeypatch):
     (canon / "manifest.json").write_text(json.dumps({"transforms": [], "demonstrations": 4, "canonical": True,
                                                      "canonical_x": "exact"}))
     stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "canonical=true"))  # other rows: rebuilt
+    assert any(isinstance(c, list) and c[0] == "augment" for c in stages[0].commands)
+    (canon / "manifest.json").write_text(json.dumps({"transforms": [], "demonstrations": 4, "canonical": True,
+                                                     "canonical_turns": "split"}))
+    stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "canonical=true"))  # other turns: rebuilt
     assert any(isinstance(c, list) and c[0] == "augment" for c in stages[0].commands)
     stages, _ = pipeline_mod.pipeline_stages(small(tmp_path, "held_out=false"))
     evals = [c for s in stages for c in s.commands if isinstance(c, list) and c[0] == "eval"]
@@ -407,6 +416,11 @@ def test_a_shipped_adapter_is_replaced_only_by_a_better_one(tmp_path):
     exact["config"].update(canonical=True, canonical_x="exact")
     assert ship(exact, adapters, dest, "table", "cmd") == dest
     assert "`canonical_x=exact`: every anchored row at its anchor x" in (dest / "README.md").read_text()
+    assert "canonical_turns=split" not in (dest / "README.md").read_text()
+    split = report(70.0, 0.0)
+    split["config"].update(canonical=True, canonical_x="exact", canonical_turns="split")
+    assert ship(split, adapters, dest, "table", "cmd") == dest
+    assert "`canonical_turns=split`: each turn half on the passage" in (dest / "README.md").read_text()
 
 
 # ---- the certificate row ---------------------------------------------------------------------
