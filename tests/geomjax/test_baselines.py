@@ -81,7 +81,8 @@ def runs(scenes):
     cases, keys = [], []
     results = {}
     for name, planner in planners.items():
-        for scene in [*scenes, hand_scene()]:
+        # RRT-Connect takes seconds a generated scene (PRM well under one): the ID one is enough for it
+        for scene in [*scenes, hand_scene()] if name == "prm_subgoal" else [scenes[0], hand_scene()]:
             res = planner.plan(scene, seed=0)
             results[(name, scene.id)] = (scene, res)
             if res.states is not None:
@@ -215,7 +216,7 @@ def test_prm_is_deterministic_given_seed(runs, scenes):
 @pytest.mark.skipif(not HAVE_OMPL, reason=NO_OMPL)
 def test_rrtconnect_is_deterministic_given_seed(runs, scenes):
     planners, results, _ = runs
-    scene = scenes[1]
+    scene = hand_scene()  # tens of state checks, not thousands: the same test at a tenth of the time
     first = results[("rrtconnect", scene.id)][1]
     again = planners["rrtconnect"].plan(scene, seed=0)
     np.testing.assert_array_equal(again.states, first.states)

@@ -110,8 +110,9 @@ def test_straight_segment_is_exact_and_within_limits():
 
 
 def test_plans_obey_c4_pass_through_every_waypoint_and_verify(densifier, scenes):
-    """Lattice-derived plans on generated scenes: exact waypoints, C4, feasible."""
-    for scene in scenes:
+    """Lattice-derived plans on generated scenes: exact waypoints, C4, feasible (two of the
+    three: each costs a whole-scene expert search)."""
+    for scene in scenes[:2]:
         wps = lattice_plan(densifier, scene)
         dense = densifier.densify(scene, wps)
         check_structure(scene, wps, dense)

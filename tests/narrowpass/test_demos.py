@@ -14,7 +14,7 @@ from narrowpass.data.demos import SETS, build_demos
 
 
 def small(out, *extra):
-    return compose("demos_cmd", [f"out={out}", "n_train=3", "n_eval_id=2", "n_eval_ood=2",
+    return compose("demos_cmd", [f"out={out}", "n_train=2", "n_eval_id=1", "n_eval_ood=1",
                                  "jobs=1", "progress=false", "runtime.compile_cache=null", *extra])
 
 
@@ -30,7 +30,7 @@ def built(tmp_path_factory):
 
 def test_sets_manifest_and_records(built):
     out, manifest = built
-    assert manifest["counts"] == {"train": 3, "eval_id": 2, "eval_ood": 2}
+    assert manifest["counts"] == {"train": 2, "eval_id": 1, "eval_ood": 1}
     assert manifest["seeds"] == {"train": 1000, "eval_id": 2000, "eval_ood": 3000}
     assert manifest["scene_overlap_between_sets"] == 0
     assert json.loads((out / "manifest.json").read_text())["counts"] == manifest["counts"]
