@@ -203,12 +203,9 @@ def augment_file(data: Path, out: Path, transforms: Sequence[str], *, densify: M
     if bad or not (transforms or canonical):
         raise UsageError(f"transforms={list(transforms)}: a list of {', '.join(TRANSFORMS)}, "
                          "non-empty unless canonical=true")
-    from narrowpass.data.canonical import TURN_MODES, X_MODES
+    from narrowpass.data.canonical import check_modes
 
-    if canonical_x not in X_MODES:
-        raise UsageError(f"canonical_x={canonical_x!r}: one of {', '.join(X_MODES)}")
-    if canonical_turns not in TURN_MODES:
-        raise UsageError(f"canonical_turns={canonical_turns!r}: one of {', '.join(TURN_MODES)}")
+    check_modes(canonical_x, canonical_turns)  # before the output folder exists
     if not data.is_file():
         raise UsageError(f"data={data}: no such file (a narrowpass demos train.jsonl)")
     records = []

@@ -67,6 +67,14 @@ TURN_MODES = ("joint", "split")
 """Which passage forms are tried: all K or the middle row (joint), or also each half (split)."""
 
 
+def check_modes(x: str, turns: str) -> None:
+    """One-line errors naming the setting (``canonical_x`` / ``canonical_turns``) at fault."""
+    if x not in X_MODES:
+        raise UsageError(f"canonical_x={x!r}: one of {', '.join(X_MODES)}")
+    if turns not in TURN_MODES:
+        raise UsageError(f"canonical_turns={turns!r}: one of {', '.join(TURN_MODES)}")
+
+
 def anchored_indices(states: np.ndarray, targets: Sequence[Sequence[float]]) -> list[int] | None:
     """Dense indices, strictly increasing and never the start or the goal, of the states
     nearest each target x in turn (None where the path leaves no room)."""
@@ -125,10 +133,7 @@ class Canonicaliser:
 
     def __init__(self, densifier, kernel, distances: Sequence[float] = ANCHOR_DISTANCES,
                  decimals: int = DECIMALS, x: str = "nearest", turns: str = "joint") -> None:
-        if x not in X_MODES:
-            raise UsageError(f"canonical_x={x!r}: one of {', '.join(X_MODES)}")
-        if turns not in TURN_MODES:
-            raise UsageError(f"canonical_turns={turns!r}: one of {', '.join(TURN_MODES)}")
+        check_modes(x, turns)
         self.densifier, self.kernel = densifier, kernel
         self.distances, self.decimals, self.x, self.turns = tuple(distances), int(decimals), x, turns
 
@@ -202,4 +207,4 @@ def count_forms(results: Sequence[CanonicalResult]) -> dict[str, int]:
 
 
 __all__ = ["ANCHOR_DISTANCES", "DECIMALS", "OPENING_FORMS", "TURN_MODES", "X_MODES", "CanonicalResult", "Canonicaliser",
-           "anchor_xs", "anchored_indices", "count_forms", "passage_pose", "poses_at", "rounded"]
+           "anchor_xs", "anchored_indices", "check_modes", "count_forms", "passage_pose", "poses_at", "rounded"]
