@@ -8,7 +8,7 @@ ship_to: null               # copy the best model row's adapter (chosen on the v
 report_copy: null           # also copy learning.json here (the recipe's published run: bench/results/learning.json)
 jobs: 2                     # worker processes for the expert (certifying the data)
 n_train: 320                # expert demonstrations (ID, seed_train): SFT and GRPO train on them
-n_val: 40                   # validation scenes (ID, seed_val): choose levers here, never on the held-out sets
+n_val: 100                  # validation scenes (ID, seed_val): choose levers and the shipped adapter here, never on the held-out sets (100: one scene is 1 point; the old 40 are its first 40)
 n_eval_id: 100              # held-out ID scenes (seed_eval_id): the table
 n_eval_ood: 100             # held-out OOD scenes (seed_eval_ood): the table's OOD column
 seed_train: 1000            # generator seed of the training scenes (demos' default: the demo's 60 are its first 60)

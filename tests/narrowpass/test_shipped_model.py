@@ -27,7 +27,7 @@ def test_the_shipped_adapter_is_small_bf16_and_carries_its_card():
     card = json.loads(files["narrowpass.json"].read_text())
     assert card["prompt"]["template"] and card["model"]["source"] == "smollm2"
     record = json.loads(files["shipped.json"].read_text())
-    assert record["validation_scenes"] == {"n_val": 40, "seed_val": 4000}  # what a replacement must beat
+    assert record["validation_scenes"] == {"n_val": 100, "seed_val": 4000}  # what a replacement must beat
 
 
 @pytest.mark.skipif(os.environ.get("NARROWPASS_SKIP_SLOW") == "1", reason="NARROWPASS_SKIP_SLOW=1: real SmolLM2")
