@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from narrowpass.compose import compose
+
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ROOT / "models" / "narrowpass-smollm2-135m"
 
@@ -28,6 +30,9 @@ def test_the_shipped_adapter_is_small_bf16_and_carries_its_card():
     assert card["prompt"]["template"] and card["model"]["source"] == "smollm2"
     record = json.loads(files["shipped.json"].read_text())
     assert record["validation_scenes"] == {"n_val": 100, "seed_val": 4000}  # what a replacement must beat
+    # a default pipeline run validates on the same scenes, so ship() compares it instead of overwriting
+    recipe = compose("pipeline_cmd")
+    assert record["validation_scenes"] == {"n_val": recipe.n_val, "seed_val": recipe.seed_val}
 
 
 @pytest.mark.skipif(os.environ.get("NARROWPASS_SKIP_SLOW") == "1", reason="NARROWPASS_SKIP_SLOW=1: real SmolLM2")
