@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import sys
 from pathlib import Path
 from types import ModuleType
@@ -35,6 +36,31 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent  # the repository root
 BENCH = ROOT / "bench"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """One precision answer for the whole suite, whatever CPU runs it: fp32
+    (``NARROWPASS_CPU_BF16=0``), unless the caller exports the variable (``=1`` runs the suite
+    on the bf16 path). Without it, a test comparing a fresh model with a reloaded one, or an
+    adapter's answers, passes on an AVX2 CI machine and fails on an AVX512-BF16 one, where
+    ``auto`` picks bf16 for one side only. The decision itself is tested with faked CPU flags
+    (tests/lmpolicy/test_precision.py); set here, before any test, subprocesses inherit it."""
+    os.environ.setdefault("NARROWPASS_CPU_BF16", "0")
+
+
+@pytest.fixture(autouse=True)
+def _fresh_precision_answer():
+    """The CPU's bf16 answer is cached per process: a test that sets NARROWPASS_CPU_BF16
+    itself must not leave its answer to the next test."""
+    _clear_precision_cache()
+    yield
+    _clear_precision_cache()
+
+
+def _clear_precision_cache() -> None:
+    module = sys.modules.get("lmpolicy.precision")  # not imported yet: nothing cached
+    if module is not None:
+        module.cpu_bf16.cache_clear()
 
 
 def load_bench(name: str) -> ModuleType:
