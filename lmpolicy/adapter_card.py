@@ -6,9 +6,12 @@ settings, the base model (source, folder or GGUF file, the tiny model's shape) a
 precision the run resolved. ``narrowpass eval model.adapter=DIR`` and ``narrowpass grpo
 adapter=DIR`` take the recorded ``prompt`` and ``model`` groups unless the command line
 sets them (``prompt=...``, ``prompt.template=...``, ``model=...``, ``model.dtype=...``), and
-print a warning for every recorded setting the run does not use. The precision is only
-compared, never forced: the machine that evaluates decides what is fast on it (bf16 on a
-CPU without AMX is tens of times slower), so a different dtype is a warning, not an error.
+print a warning for every recorded setting the run does not use. The precision follows the
+card only where that costs little (:func:`scoring_dtype`): an adapter trained on an fp32 base
+is scored in fp32 on every machine (fp32 is never the slow path; on an AVX512-BF16 EPYC the
+shipped adapter scored 12 of 100 validation scenes in fp32 and 11 in bf16), one trained on a
+bf16 base in bf16 where bf16 is fast. Elsewhere the machine decides (bf16 on a CPU without
+bf16 instructions is tens of times slower) and a different dtype is a warning, not an error.
 """
 
 from __future__ import annotations
@@ -103,6 +106,17 @@ def trained_dtype(record: Mapping[str, Any] | None) -> str | None:
     return precision.get("base_dtype") or precision.get("model_dtype")
 
 
+def scoring_dtype(record: Mapping[str, Any] | None, bf16_fast: bool) -> str | None:
+    """The dtype ``model.dtype=auto`` takes for this adapter: the one it was trained on where
+    that is not slow here (fp32 always; bf16 where ``bf16_fast``), else None (the machine's
+    own choice, with :func:`precision_warning`). Scoring in the training dtype keeps a card's
+    numbers reproducible; fp32 costs ~1.2x in vLLM on a bf16 CPU, bf16 on AVX2 ~60x."""
+    trained = trained_dtype(record)
+    if trained == "float32" or (trained == "bfloat16" and bf16_fast):
+        return trained
+    return None
+
+
 def precision_warning(record: Mapping[str, Any] | None, used_dtype: str, adapter: str | Path,
                       setting: str) -> str | None:
     """A warning when the base is loaded in another dtype than it was trained in (the answers
@@ -114,5 +128,5 @@ def precision_warning(record: Mapping[str, Any] | None, used_dtype: str, adapter
             "(chosen for this machine; set model.dtype to match)")
 
 
-__all__ = ["CARD_FILE", "apply_card", "overridden", "precision_warning", "read_card", "trained_dtype",
-           "write_card"]
+__all__ = ["CARD_FILE", "apply_card", "overridden", "precision_warning", "read_card", "scoring_dtype",
+           "trained_dtype", "write_card"]

@@ -68,13 +68,21 @@ def cmd_eval(overrides: Sequence[str]) -> None:
             guided.check_scene(scene)
     card = None
     if name == "llm":  # an adapter is scored with the prompt and base it was trained with
-        from lmpolicy.adapter_card import apply_card, read_card
+        from lmpolicy.adapter_card import apply_card, overridden, read_card, scoring_dtype
 
         adapter = (plain.get("model") or {}).get("adapter")
         card = read_card(adapter) if adapter else None
         plain, warnings = apply_card(plain, overrides, adapter, "model.adapter", card)
         for warning in warnings:
             print(f"narrowpass eval: warning: {warning}", file=sys.stderr)
+        model = dict(plain.get("model") or {})
+        if card and str(model.get("dtype", "auto")) == "auto" and not overridden(overrides, "model.dtype"):
+            from lmpolicy.model_config import resolve_device
+            from lmpolicy.precision import bf16_fast
+
+            chosen = scoring_dtype(card, bf16_fast(resolve_device(model.get("device", "auto"))))
+            if chosen:  # the card's dtype where it is not slow here: its numbers reproduce
+                plain["model"] = {**model, "dtype": chosen}
     dtype = scorer.cfg.verifier.dtype  # one dtype: the verifier's, for the expert too
     policy_cfg = {"expert": {**(plain.get("expert") or {}), "dtype": dtype},
                   "planner": plain["policy"].get("planner"),

@@ -11,6 +11,7 @@ from lmpolicy.adapter_card import (
     overridden,
     precision_warning,
     read_card,
+    scoring_dtype,
     write_card,
 )
 
@@ -20,7 +21,7 @@ TRAINED = {"prompt": {"template": "compact", "system": None},
 
 def _adapter(tmp_path, precision=None):
     folder = tmp_path / "adapter"
-    folder.mkdir()
+    folder.mkdir(parents=True)
     write_card(folder, TRAINED, trained_by="sft", precision=precision or {"base_dtype": "float32"})
     return folder
 
@@ -62,3 +63,13 @@ def test_override_detection_and_precision_warning(tmp_path):
         card, "float32", "A", "model.adapter")
     assert precision_warning(card, "bfloat16", "A", "model.adapter") is None
     assert precision_warning(None, "float32", "A", "model.adapter") is None
+
+
+def test_scoring_dtype_follows_the_card_only_where_that_is_not_slow(tmp_path):
+    fp32 = read_card(_adapter(tmp_path / "a", {"base_dtype": "float32"}))
+    bf16 = read_card(_adapter(tmp_path / "b", {"base_dtype": "bfloat16"}))
+    grpo = read_card(_adapter(tmp_path / "c", {"model_dtype": "bfloat16"}))
+    assert scoring_dtype(fp32, bf16_fast=True) == scoring_dtype(fp32, bf16_fast=False) == "float32"
+    assert scoring_dtype(bf16, bf16_fast=True) == "bfloat16" == scoring_dtype(grpo, bf16_fast=True)
+    assert scoring_dtype(bf16, bf16_fast=False) is None  # bf16 crawls here: the machine decides
+    assert scoring_dtype(None, bf16_fast=True) is None

@@ -300,6 +300,30 @@ def test_adapter_loads_in_eval_and_changes_answers(files, tmp_path, capsys):
     assert "warning: model.adapter=" in err and "was trained with prompt settings" in err
 
 
+def test_eval_scores_an_fp32_adapter_in_fp32_where_bf16_is_fast(files, tmp_path, capsys, monkeypatch):
+    """model.dtype=auto follows the card's fp32 base on a bf16 machine (the card's numbers
+    reproduce: the shipped adapter scores 12 vs 11 of 100 in bf16 there); an explicit dtype
+    still wins, with the mismatch warning."""
+    from narrowpass.commands.eval import cmd_eval
+
+    result = train(sft_cfg(files, tmp_path / "run", "sft.max_steps=1"))
+    from lmpolicy import precision
+
+    monkeypatch.setenv("NARROWPASS_CPU_BF16", "1")  # as on an AMX / AVX512-BF16 CPU
+    precision.cpu_bf16.cache_clear()
+
+    def run(out, *extra):
+        cmd_eval(["policy=llm", f"model.adapter={result.adapter}", f"scenes={files['data']}",
+                  f"out={tmp_path / out}", "generation.max_new_tokens=4", "eval.limit=1", *extra])
+        config = json.loads((tmp_path / out / "llm+adapter" / "config.json").read_text())
+        return config["precision"]["model_dtype"], capsys.readouterr().err
+
+    dtype, err = run("auto")
+    assert dtype == "float32" and "trained on a" not in err
+    dtype, err = run("bf16", "model.dtype=bfloat16")
+    assert dtype == "bfloat16" and "was trained on a float32 base" in err
+
+
 def _scene_obj(files):
     from geomjax.scene import parse_scene
 
