@@ -15,6 +15,8 @@ sft_preset: cpu            # sft=<preset> of each round's fine-tuning
 sft_epochs: 2              # epochs over the round's found plans
 sft_overrides: []          # more sft.* settings, e.g. ['sft.lr=1e-3']
 canonical: false           # rewrite the found plans into canonical rows first (narrowpass augment canonical=true; round-N/canon), like canonical demonstrations
+canonical_x: nearest       # x of those rows (augment canonical_x): nearest | exact; match the start adapter's demonstrations (the shipped adapter: exact)
+canonical_turns: joint     # turn rows on the passage (augment canonical_turns): joint | split; match the start adapter's demonstrations (the shipped adapter: split)
 replay: null               # demonstrations JSONL trained on beside each round's found plans (e.g. the start adapter's own data); null: the found plans alone
 replay_limit: null         # at most this many replayed demonstrations, the first ones (null: all)
 found_repeat: 1            # each found plan this many times in a round's data with replay (a few dozen finds beside hundreds of demonstrations)

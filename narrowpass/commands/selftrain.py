@@ -13,8 +13,10 @@ Round N (``conf/selftrain_cmd.yaml``):
 5. plain decoding of it on the validation scenes (``eval/round-N``), beside the start (``eval/start``).
 
 ``canonical=true`` rewrites the found plans into the canonical rows first (``narrowpass augment
-canonical=true transforms=[]``, ``round-N/canon``): a search samples its blocks at T=1, so the
-rows it keeps are one feasible chain among many, the blur canonical demonstrations removed.
+canonical=true transforms=[]``, ``round-N/canon``; ``canonical_x`` / ``canonical_turns`` as the
+start adapter's demonstrations were written, or the found plans teach it a second row style): a
+search samples its blocks at T=1, so the rows it keeps are one feasible chain among many, the blur
+canonical demonstrations removed.
 
 Why replay: the plans a search finds are the scenes the policy already nearly solves (in the
 first canonical round, 18 of 24 were two-opening scenes), and SFT on them alone taught the
@@ -164,7 +166,8 @@ def cmd_selftrain(overrides) -> Path:
         sft_dir = folder / "sft"
         found_file = folder / "found.jsonl"
         if cfg.canonical:  # the found plans in the canonical demonstrations' rows (where they verify)
-            canon = [["augment", f"data={found_file}", f"out={folder / 'canon'}", "canonical=true", "transforms=[]"]]
+            canon = [["augment", f"data={found_file}", f"out={folder / 'canon'}", "canonical=true", "transforms=[]",
+                      f"canonical_x={cfg.canonical_x}", f"canonical_turns={cfg.canonical_turns}"]]
             run_stages([Stage(f"round {rnd}: canonical rows of the found plans", canon)], log, run_step,
                        job="selftrain")
             found_file = folder / "canon" / "train.jsonl"

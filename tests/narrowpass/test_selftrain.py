@@ -113,7 +113,8 @@ def test_replay_trains_beside_the_found_plans_and_the_control_on_the_replay_alon
     monkeypatch.setattr(selftrain_mod, "found_plans", planted)
     _write(tmp_path / "demos.jsonl", [{"scene": sft_scene(20 + i), "waypoints": SFT_DEMO} for i in range(2)])
     selftrain_mod.cmd_selftrain([*args, "rounds=1", f"replay={tmp_path / 'demos.jsonl'}", "found_repeat=2",
-                                 "replay_control=true", "canonical=true"])
+                                 "replay_control=true", "canonical=true", "canonical_x=exact",
+                                 "canonical_turns=split"])
     report = json.loads((tmp_path / "st" / "selftrain.json").read_text())
     (only,) = report["rounds"]
     assert only["replayed"] == 2 and only["val"]["n"] == 1 and only["val_replay_only"]["n"] == 1
@@ -122,7 +123,8 @@ def test_replay_trains_beside_the_found_plans_and_the_control_on_the_replay_alon
     (canon,) = (round_dir / "canon" / "train.jsonl").read_text().splitlines()
     assert sum(only["canonical_openings"].values()) == len(sft_scene(0)["openings"])
     assert (round_dir / "train.jsonl").read_text().splitlines()[:2] == [canon, canon]
-    assert any(a[0] == "augment" and "canonical=true" in a for a in ran)
+    (aug,) = [a for a in ran if a[0] == "augment"]
+    assert {"canonical=true", "canonical_x=exact", "canonical_turns=split"} <= set(aug)
     assert len((round_dir / "train.jsonl").read_text().splitlines()) == 2 * 1 + 2
     assert len((round_dir / "replay.jsonl").read_text().splitlines()) == 2
     sfts = [a for a in ran if a[0] == "sft"]
