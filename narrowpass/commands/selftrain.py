@@ -40,6 +40,7 @@ from typing import Any
 from geomjax.errors import UsageError
 from narrowpass.commands.pipeline import resolve_engine_name, run_step
 from narrowpass.commands.stages import Stage, StageLog, run_stages
+from narrowpass.data.canonical import check_modes
 
 
 def _slice(data: Path, start: int, n: int, dest: Path) -> int:
@@ -119,6 +120,8 @@ def cmd_selftrain(overrides) -> Path:
         raise UsageError(f"found_repeat={cfg.found_repeat}: must be at least 1")
     if cfg.replay_control and replay is None:
         raise UsageError("replay_control=true needs replay=DEMOS (the control trains on the replay alone)")
+    # before the ~40-min search, not when the augment rewrite after it would reject them
+    check_modes(str(cfg.canonical_x), str(cfg.canonical_turns))
     engine = resolve_engine_name(str(cfg.llm_engine))
     model = [str(o) for o in cfg.model_overrides]
     prompt = [f"prompt={cfg.llm_prompt}"] if cfg.llm_prompt else []

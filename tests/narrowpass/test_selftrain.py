@@ -146,3 +146,8 @@ def test_bad_replay_settings_are_named(tmp_path):
         selftrain_mod.cmd_selftrain([*base, "found_repeat=0"])
     with pytest.raises(UsageError, match="replay_limit=0"):
         selftrain_mod.cmd_selftrain([*base, f"replay={tmp_path / 'd.jsonl'}", "replay_limit=0"])
+    with pytest.raises(UsageError, match="canonical_x='middle'"):
+        selftrain_mod.cmd_selftrain([*base, "canonical_x=middle"])
+    with pytest.raises(UsageError, match="canonical_turns='both'"):
+        selftrain_mod.cmd_selftrain([*base, "canonical_turns=both"])
+    assert not (tmp_path / "o").exists()  # nothing written before the settings are checked
