@@ -30,6 +30,7 @@ from typing import Any
 
 from geomjax.errors import UsageError
 from narrowpass.commands.stages import Stage, StageLog, run_stages, run_subprocess
+from narrowpass.data.canonical import DEFAULT_TURNS, DEFAULT_X
 
 
 def _manifest(folder: Path) -> dict | None:
@@ -51,13 +52,13 @@ def _set_ready(folder: Path, counts: dict[str, int], seeds: dict[str, int]) -> b
 
 
 def _augmented_ready(folder: Path, transforms: list[str], n: int, canonical: bool = False,
-                     canonical_x: str = "nearest", canonical_turns: str = "joint") -> bool:
+                     canonical_x: str = DEFAULT_X, canonical_turns: str = DEFAULT_TURNS) -> bool:
     """Whether ``narrowpass augment`` already mirrored (or rewrote) these ``n`` demonstrations
     this way (a manifest from before ``canonical_x`` / ``canonical_turns`` existed wrote
     ``nearest`` / ``joint`` rows)."""
     data = _manifest(folder) or {}
-    same_x = not canonical or (data.get("canonical_x", "nearest") == canonical_x
-                               and data.get("canonical_turns", "joint") == canonical_turns)
+    same_x = not canonical or (data.get("canonical_x", DEFAULT_X) == canonical_x
+                               and data.get("canonical_turns", DEFAULT_TURNS) == canonical_turns)
     return data.get("transforms") == transforms and data.get("demonstrations") == n \
         and bool(data.get("canonical", False)) == canonical and same_x and (folder / "train.jsonl").is_file()
 
@@ -174,9 +175,9 @@ def pipeline_stages(cfg: Any) -> tuple[list[Stage], dict[str, Path]]:
     if augment or canonical:  # mirrored / canonical copies of the demonstrations, each verified
         aug_dir = lay.data / ("train-canon" if canonical and not augment else
                               "train-aug-canon" if canonical else "train-aug")
-        if canonical and canonical_x != "nearest":
+        if canonical and canonical_x != DEFAULT_X:
             aug_dir = aug_dir.with_name(f"{aug_dir.name}-{canonical_x}")
-        if canonical and canonical_turns != "joint":
+        if canonical and canonical_turns != DEFAULT_TURNS:
             aug_dir = aug_dir.with_name(f"{aug_dir.name}-{canonical_turns}")
         sft_data = [f"data={aug_dir / 'train.jsonl'}", "sft.limit=null"]  # every mirror (sft=cpu alone keeps 60)
         if _augmented_ready(aug_dir, augment, int(cfg.n_train), canonical, canonical_x, canonical_turns):

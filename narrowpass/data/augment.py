@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from geomjax.errors import UsageError
+from narrowpass.data.canonical import DEFAULT_TURNS, DEFAULT_X
 
 TRANSFORMS = ("y", "x", "xy")
 DECIMALS = 4
@@ -104,7 +105,7 @@ class Augmenter:
     """Mirrors demonstrations and keeps those the run's connector and verifier accept."""
 
     def __init__(self, densify: Mapping | None = None, kernel: Any = None, difficulty: bool = True,
-                 canonical_x: str = "nearest", canonical_turns: str = "joint"):
+                 canonical_x: str = DEFAULT_X, canonical_turns: str = DEFAULT_TURNS):
         from dataclasses import replace
 
         from geomjax.densify import Densifier, DensifyConfig
@@ -189,7 +190,7 @@ class Augmenter:
 
 def augment_file(data: Path, out: Path, transforms: Sequence[str], *, densify: Mapping | None = None,
                  limit: int | None = None, progress: bool = False, canonical: bool = False,
-                 canonical_x: str = "nearest", canonical_turns: str = "joint") -> dict:
+                 canonical_x: str = DEFAULT_X, canonical_turns: str = DEFAULT_TURNS) -> dict:
     """``out/train.jsonl``: every demonstration of ``data`` followed by its feasible mirrors;
     ``out/manifest.json``: the counts. ``canonical``: every demonstration written (mirrors
     included) is first rewritten into canonical rows where those verify

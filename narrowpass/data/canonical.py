@@ -66,6 +66,11 @@ middle row on it, or the expert's (anchored) rows."""
 TURN_MODES = ("joint", "split")
 """Which passage forms are tried: all K or the middle row (joint), or also each half (split)."""
 
+DEFAULT_X, DEFAULT_TURNS = X_MODES[0], TURN_MODES[0]
+"""The modes every command defaults to, and the ones a manifest from before the settings
+existed was written with: the single source for the Python defaults (the YAML defaults of
+``augment``, ``selftrain`` and ``pipeline`` are checked against them by a test)."""
+
 
 def check_modes(x: str, turns: str) -> None:
     """One-line errors naming the setting (``canonical_x`` / ``canonical_turns``) at fault."""
@@ -132,7 +137,7 @@ class Canonicaliser:
     """Rewrites certified plans into canonical rows (module docstring), verifying each."""
 
     def __init__(self, densifier, kernel, distances: Sequence[float] = ANCHOR_DISTANCES,
-                 decimals: int = DECIMALS, x: str = "nearest", turns: str = "joint") -> None:
+                 decimals: int = DECIMALS, x: str = DEFAULT_X, turns: str = DEFAULT_TURNS) -> None:
         check_modes(x, turns)
         self.densifier, self.kernel = densifier, kernel
         self.distances, self.decimals, self.x, self.turns = tuple(distances), int(decimals), x, turns
@@ -206,5 +211,5 @@ def count_forms(results: Sequence[CanonicalResult]) -> dict[str, int]:
     return {key: int(counts.get(key, 0)) for key in (*OPENING_FORMS, "unanchored")}
 
 
-__all__ = ["ANCHOR_DISTANCES", "DECIMALS", "OPENING_FORMS", "TURN_MODES", "X_MODES", "CanonicalResult", "Canonicaliser",
+__all__ = ["ANCHOR_DISTANCES", "DECIMALS", "DEFAULT_TURNS", "DEFAULT_X", "OPENING_FORMS", "TURN_MODES", "X_MODES", "CanonicalResult", "Canonicaliser",
            "anchor_xs", "anchored_indices", "check_modes", "count_forms", "passage_pose", "poses_at", "rounded"]

@@ -188,12 +188,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--scenes", type=Path, required=True, help="certified scenes (demos' eval_id.jsonl)")
     parser.add_argument("--answers", type=Path, required=True, help="an eval's OUT/LABEL/scenes.jsonl")
     parser.add_argument("--out", type=Path, required=True, help="report JSON (a .md table beside it)")
-    from narrowpass.data.canonical import TURN_MODES, X_MODES
+    from narrowpass.data.canonical import DEFAULT_TURNS, DEFAULT_X, TURN_MODES, X_MODES
 
-    parser.add_argument("--canonical-x", default="nearest", choices=X_MODES,
+    parser.add_argument("--canonical-x", default=DEFAULT_X, choices=X_MODES,
                         help="the canonical rows compared with: as `augment canonical_x=` writes them "
                              "(the data the model was trained on)")
-    parser.add_argument("--canonical-turns", default="joint", choices=TURN_MODES,
+    parser.add_argument("--canonical-turns", default=DEFAULT_TURNS, choices=TURN_MODES,
                         help="the canonical rows' turn forms: as `augment canonical_turns=` writes them")
     args = parser.parse_args(argv)
     try:

@@ -18,6 +18,8 @@ from geomjax.errors import UsageError
 from geomjax.scene import parse_scene
 from narrowpass.data.augment import augment_file
 from narrowpass.data.canonical import (
+    DEFAULT_TURNS,
+    DEFAULT_X,
     OPENING_FORMS,
     anchor_xs,
     anchored_indices,
@@ -223,3 +225,21 @@ def test_exact_x_rows_are_the_prompt_s_rows_x(tmp_path):
     with pytest.raises(UsageError, match=r"canonical_x='middle': one of nearest, exact"):
         augment_file(DEMOS, tmp_path / "bad", [], canonical=True, canonical_x="middle")
     assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.parametrize("command", ["augment", "selftrain", "pipeline"])
+def test_yaml_defaults_are_the_python_defaults(command):
+    """The commands' YAML and the Python keyword defaults (augment_file, Augmenter, the pipeline's
+    manifest check) name the same canonical modes: DEFAULT_X / DEFAULT_TURNS are the one source."""
+    import inspect
+
+    from omegaconf import OmegaConf
+
+    from narrowpass.commands.pipeline import _augmented_ready
+    from narrowpass.data.augment import Augmenter
+
+    cfg = OmegaConf.load(Path(__file__).parents[2] / "conf" / f"{command}_cmd.yaml")
+    assert (cfg.canonical_x, cfg.canonical_turns) == (DEFAULT_X, DEFAULT_TURNS)
+    for fn in (augment_file, Augmenter.__init__, _augmented_ready):
+        params = inspect.signature(fn).parameters
+        assert (params["canonical_x"].default, params["canonical_turns"].default) == (DEFAULT_X, DEFAULT_TURNS)
