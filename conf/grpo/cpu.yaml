@@ -16,8 +16,10 @@ grpo:
   lr: 1.0e-4               # high: a visible move in 3 steps (LoRA)
   temperature: 0.7         # cooler sampling: more answers parse (at 1.0 almost none does)
   micro_batch: 2           # 2 sequences of ~1100 tokens per backward
-  gradient_checkpointing: true  # peak memory ~2.5 GB instead of ~3.3 GB
-  threads: 1               # the learner's torch threads (2 on the shared 2-core box were slower)
+  gradient_checkpointing: false  # off: no recomputed forward (the learner peaks ~3.3 GB instead of ~2.5 GB)
+  threads: 2               # the learner's torch threads: the rollout workers wait while it learns (max_version_lag 0)
+                           # measured with threads 1 + checkpointing: 65 s of learning a step against 24 s (2.7x),
+                           # step 76 against 35 s (bench/results/grpo_shipped.json speed; Zen 4, vLLM workers)
   checkpoint_every: 1      # a checkpoint after every step (resume=true continues there)
   summary_steps: 2         # final reward / success: mean of the last 2 steps
 rollout:

@@ -255,3 +255,30 @@ def test_pass_at_k_on_vllm_sends_a_few_seeded_scenes_per_call(tmp_path, monkeypa
     result = json.loads(out.read_text())
     assert calls == [2, 1] and result["n_scenes"] == 3 and len(result["per_scene"]) == 3
     assert result["tokens_per_sample"] > 0
+
+
+def test_pass_at_k_turns_vllm_s_chunked_seed_crash_into_a_batch_error(tmp_path, monkeypatch, capsys):
+    """vLLM-CPU's 'CPU Generator does not use offset' (too many seeded prompts in one call) is a
+    one-line error naming --batch and a smaller value, with nothing written; other errors propagate."""
+    import lmpolicy.generation as generation
+    from narrowpass.eval.pass_at_k import CHUNKED_SEED_CRASH, main
+
+    def crash(*args, **kw):
+        raise RuntimeError(CHUNKED_SEED_CRASH)
+
+    monkeypatch.setattr(generation, "engine_generate", crash)
+    scenes = tmp_path / "s.jsonl"
+    scenes.write_text("".join(json.dumps(s) + "\n" for s in SCENES))
+    out = tmp_path / "pk.json"
+    argv = ["--scenes", str(scenes), "--n", "2", "--k", "1", "--engine", "vllm", "--batch", "3",
+            "--threads", "1", "--out", str(out), "--set", *TINY_OVERRIDES, "generation.max_new_tokens=12"]
+    assert main(argv) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("pass_at_k: error:")]
+    assert len(errors) == 1 and "--batch 3" in errors[0] and "(--batch 1)" in errors[0] and not out.exists()
+
+    def other(*args, **kw):
+        raise RuntimeError("something else")
+
+    monkeypatch.setattr(generation, "engine_generate", other)
+    with pytest.raises(RuntimeError, match="something else"):
+        main(argv)
